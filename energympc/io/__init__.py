@@ -1,0 +1,1 @@
+"""Readers of bench and flight data, and atomic writers for everything energympc outputs."""
