@@ -43,7 +43,7 @@ def momentum_theory_current_a(dF, thrust_coeffs: dict, pack_voltage_v: float, pr
 
 
 def fit_prior_polynomial(thrust_coeffs: dict, pack_voltage_v: float, prior: dict, order: int = 3):
-    """Least-squares polynomial (ascending coefficients a_0..a_order) of the prior on dF in [0, 1]."""
+    """Least-squares polynomial (ascending a_0..a_order) of the prior on dF in [0, 1]."""
     dF = np.linspace(0.0, 1.0, 201)
     current = momentum_theory_current_a(dF, thrust_coeffs, pack_voltage_v, prior)
     return np.polynomial.polynomial.polyfit(dF, current, order)

@@ -260,7 +260,7 @@ def servo_for_angles(theta_x_rad, theta_y_rad, pv: np.ndarray) -> tuple[float, f
 
 
 def hover_trim(pv: np.ndarray) -> np.ndarray:
-    """Input u* that holds the vehicle still at rest, upright: zero gimbal angle, T = m g, T_z = 0."""
+    """Input u* holding the vehicle still, upright: zero gimbal angle, T = m g, T_z = 0."""
     dR, dP = servo_for_angles(0.0, 0.0, pv)
     dF = throttle_for_thrust(pv[PI["mass_kg"]] * pv[PI["gravity_mps2"]], pv)
     return np.array([dR, dP, dF, diff_for_torque(0.0, pv)])

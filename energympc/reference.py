@@ -68,7 +68,9 @@ class TimeSeries(Reference):
         if t.ndim != 1 or t.size < 2:
             raise InputError(f"{source}: column 't': expected at least 2 time samples")
         if pos.shape != (t.size, 3) or yaw.shape != t.shape:
-            raise InputError(f"{source}: expected position (n, 3) and yaw (n,) for n={t.size} times")
+            raise InputError(
+                f"{source}: expected position (n, 3) and yaw (n,) for n={t.size} times"
+            )
         for name, arr in (("t", t), ("position", pos), ("yaw", yaw)):
             if not np.all(np.isfinite(arr)):
                 raise InputError(f"{source}: column '{name}': non-finite value")
