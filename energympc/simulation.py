@@ -191,7 +191,12 @@ def simulate(
                 u_cmd = u_last_cmd.copy()
             u_cmd = np.clip(u_cmd, lo, hi)
             u_last_cmd = u_cmd
-            pending.append((t + delay_s, u_cmd))
+            # A controller that models its computation time reports when the command was
+            # released (``latency_s``, at most one period): it reaches the actuators that much
+            # later. Commands never overtake each other on the link.
+            latency_s = min(max(float(info.get("latency_s", 0.0) or 0.0), 0.0), 1 / control_rate_hz)
+            t_arrive = max(t + latency_s + delay_s, pending[-1][0] if pending else -math.inf)
+            pending.append((t_arrive, u_cmd))
             controls.append(
                 {
                     "t_s": t,
@@ -203,6 +208,7 @@ def simulate(
                     "cost": info.get("cost", np.nan),
                     "sanitised": sanitised,
                     "mode": info.get("mode", getattr(controller, "name", "")),
+                    "latency_s": latency_s,
                 }
             )
             steps.append(info)
