@@ -1,0 +1,391 @@
+"""Supervisor: runs the NMPC when it is healthy and the cascaded PID when it is not (report 5.2, 6).
+
+The report stopped short of flight because nothing decided "whether the MPC is deactivated for a
+reason, for how long, and how to reactivate it". Every control period the supervisor
+
+1. checks the state estimate (finite; consistent with the model's one-period prediction from the
+   previous estimate under the inputs actually sent: a jump means a broken estimate),
+2. makes the reference safe (below-ground set points clamped to ``min_altitude_m``, flagged;
+   hold-and-land once the predicted SOC would cross the battery reserve),
+3. solves the NMPC from the delay-compensated state (:mod:`energympc.delay`), measures the solve
+   (wall time + any injected latency) against the deadline, and checks status, finiteness,
+   input bounds and the plan (finite, above ground),
+4. on any fault switches *in the same period* to the PID (bumpless: ``handover(u_prev, x)`` on the
+   PID plus a short blend from the last command sent); the late or bad NMPC command is never
+   released. In fallback the NMPC keeps solving in shadow; after ``rearm_after`` consecutive
+   healthy solves whose plans agree with each other it is re-armed (blended back in),
+5. sends a command that is always finite and within bounds, and reports in ``info["latency_s"]``
+   when it was released (the simulator then applies it that much later, plus the input delay).
+
+Every mode switch is an event (start time, reason, duration).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import quaternion as quat
+from .delay import DelayCompensator
+from .model import ISOC, NX, hover_trim
+from .model import param_vector as _param_vector
+from .parameters import Constraints, Params, load_constraints
+from .reference import Reference, TimeSeries
+
+NMPC, FALLBACK, LANDED = "nmpc", "fallback", "landed"
+
+
+@dataclass
+class SupervisorConfig:
+    """Thresholds of the supervisor (SI units; ``*_deg`` in degrees)."""
+
+    control_period_s: float = 0.02
+    deadline_fraction: float = 0.8  # the NMPC's command must be ready 0.8 T after the sample
+    rearm_after: int = 10  # consecutive healthy, consistent shadow solves before re-arming
+    blend_s: float = 0.04  # bumpless blend from the last command after a switch
+    delay_compensation: bool = True
+    delay_s: float | None = None  # default: the identified input delay of the parameters
+    # one-period consistency of the estimate with the model (a jump = broken estimate)
+    jump_position_m: float = 0.05
+    jump_velocity_mps: float = 1.0
+    jump_attitude_deg: float = 8.0
+    # re-arm: successive shadow plans agree this well where they overlap
+    plan_consistency_m: float = 0.15
+    plan_max_tilt_deg: float = 80.0
+    bound_tol: float = 1e-6
+    # reference safety
+    min_altitude_m: float = 0.2  # below-ground references are clamped to z <= -min_altitude
+    battery_reserve_pct: float | None = None
+    land_hold_s: float = 1.0
+    land_descent_mps: float = 0.3
+    touchdown_m: float = 0.03  # landed when this close to the ground after the descent
+
+    @property
+    def deadline_ms(self) -> float:
+        return self.deadline_fraction * self.control_period_s * 1e3
+
+
+@dataclass
+class Event:
+    """A period in fallback (or another mode) with its cause."""
+
+    t_s: float
+    reason: str
+    mode: str = FALLBACK
+    end_s: float | None = None
+
+    def as_dict(self, t_now: float | None = None) -> dict:
+        end = self.end_s if self.end_s is not None else t_now
+        return {
+            "t_s": round(self.t_s, 6),
+            "reason": self.reason,
+            "mode": self.mode,
+            "duration_s": None if end is None else round(end - self.t_s, 6),
+            "ended": self.end_s is not None,
+        }
+
+
+@dataclass
+class _State:
+    mode: str = NMPC
+    healthy: int = 0
+    t_switch: float = -math.inf
+    u_switch: np.ndarray | None = None
+    last_t: float | None = None
+    last_x: np.ndarray | None = None  # last finite estimate
+    last_good_t: float | None = None
+    prev_plan: tuple | None = None  # (t, x) of the previous NMPC plan
+    events: list = field(default_factory=list)
+    notes: list = field(default_factory=list)  # reference events (clamp, battery reserve)
+    deadline_misses: int = 0
+    landing: Reference | None = None
+    landing_end_s: float = math.inf
+    clamped: bool = False
+
+
+class Supervisor:
+    """Controller wrapping ``primary`` (NMPC) and ``fallback`` (PID); see the module docstring."""
+
+    def __init__(
+        self,
+        primary,
+        fallback,
+        params: Params,
+        constraints: Constraints | None = None,
+        config: SupervisorConfig | None = None,
+    ):
+        self.primary, self.fallback = primary, fallback
+        self.cfg = config or SupervisorConfig()
+        c = constraints or load_constraints()
+        self.lo, self.hi = np.asarray(c.u_lower, float), np.asarray(c.u_upper, float)
+        self.z_max_m = c.z_max_m
+        self.u_trim = np.clip(hover_trim(_param_vector(params)), self.lo, self.hi)
+        self.comp = DelayCompensator(params, self.cfg.delay_s)
+        self.name = f"supervised {getattr(primary, 'name', 'nmpc')}"
+        self.s = _State()
+
+    # ----------------------------------------------------------------------------------------
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        self.s = _State()
+        self.comp.reset(self.u_trim)
+        self.primary.reset(np.asarray(x0, float), t0)
+        self.fallback.reset(np.asarray(x0, float), t0)
+
+    @property
+    def mode(self) -> str:
+        return self.s.mode
+
+    @property
+    def deadline_misses(self) -> int:
+        return self.s.deadline_misses
+
+    def events(self, t_now: float | None = None) -> list[dict]:
+        """Fallback periods: start, reason, duration (open ones measured up to ``t_now``)."""
+        return [e.as_dict(t_now) for e in self.s.events]
+
+    def notes(self) -> list[dict]:
+        """Reference events: clamped below-ground references, battery-reserve landing."""
+        return list(self.s.notes)
+
+    # ----------------------------------------------------------------------------------------
+    def _estimate(self, t: float, x_meas: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        """State to control from, and faults of the estimate."""
+        s, cfg = self.s, self.cfg
+        x_meas = np.asarray(x_meas, float)
+        faults = []
+        if x_meas.shape != (NX,) or not np.all(np.isfinite(x_meas)):
+            faults.append("nonfinite_state")
+            if s.last_x is None:
+                return self._hover_state(), faults
+            # dead reckoning with the model and the inputs sent since the last finite estimate
+            x = self.comp.propagate(s.last_t, s.last_x, t)
+            return x, faults
+        if s.last_x is not None and s.last_good_t == s.last_t and t > s.last_t:
+            x_pred = self.comp.propagate(s.last_t, s.last_x, t)
+            dp = np.linalg.norm(x_meas[6:9] - x_pred[6:9])
+            dv = np.linalg.norm(x_meas[0:3] - x_pred[0:3])
+            da = math.degrees(float(quat.angle_error_rad(x_meas[9:13], x_pred[9:13])))
+            if dp > cfg.jump_position_m or dv > cfg.jump_velocity_mps or da > cfg.jump_attitude_deg:
+                faults.append("state_jump")
+        return x_meas, faults
+
+    def _hover_state(self) -> np.ndarray:
+        x = np.zeros(14)
+        x[9] = 1.0
+        return x
+
+    def _safe_reference(self, t: float, x: np.ndarray, reference: Reference) -> Reference:
+        s, cfg = self.s, self.cfg
+        if s.landing is not None:
+            return s.landing
+        # The NMPC looks a horizon ahead: clamp the whole reference, flag when it bites now.
+        z_ref = float(reference.states(np.atleast_1d(t))[0, 8])
+        below = z_ref > -cfg.min_altitude_m
+        if below and not s.clamped:
+            s.notes.append({"t_s": t, "event": "reference_below_ground_clamped", "z_ref_m": z_ref})
+        s.clamped = below
+        return _Clamped(reference, -cfg.min_altitude_m)
+
+    def _start_landing(self, t: float, x: np.ndarray, soc_pred: float) -> None:
+        cfg, s = self.cfg, self.s
+        p = x[6:9].copy()
+        yaw = float(quat.to_euler(x[9:13])[2])
+        t_desc = max(abs(p[2]) / cfg.land_descent_mps, 0.1)
+        ts = [t, t + cfg.land_hold_s, t + cfg.land_hold_s + t_desc]
+        pts = [p, p, np.array([p[0], p[1], 0.0])]
+        s.landing = TimeSeries(ts, pts, [yaw] * 3, source="supervisor landing")
+        s.landing_end_s = ts[-1]
+        s.notes.append({"t_s": t, "event": "battery_reserve_hold_and_land",
+                        "soc_predicted_pct": float(soc_pred)})  # fmt: skip
+
+    # ----------------------------------------------------------------------------------------
+    def _check_primary(self, u, info, elapsed_ms, t_hat) -> list[str]:
+        cfg = self.cfg
+        faults = []
+        if elapsed_ms > cfg.deadline_ms:
+            faults.append("deadline_miss")
+        status = str(info.get("status", "ok"))
+        if not info.get("ok", status == "ok") or status != "ok":
+            faults.append(f"solver:{status}")
+        u = np.asarray(u, float).reshape(-1)
+        if u.shape != self.lo.shape or not np.all(np.isfinite(u)):
+            faults.append("nonfinite_command")
+        elif np.any(u < self.lo - cfg.bound_tol) or np.any(u > self.hi + cfg.bound_tol):
+            faults.append("bound_violation")
+        px = info.get("predicted_x")
+        if px is not None:
+            px = np.asarray(px, float)
+            if not np.all(np.isfinite(px)):
+                faults.append("nonfinite_plan")
+            elif np.any(px[:, 8] > self.z_max_m + 0.05) or np.any(
+                np.degrees(quat.tilt_rad(px[:, 9:13])) > cfg.plan_max_tilt_deg
+            ):
+                faults.append("plan_out_of_envelope")
+        return faults
+
+    def _plan_consistent(self, info) -> bool:
+        """The new plan agrees with the previous one where they overlap (a converged solver)."""
+        px, pt = info.get("predicted_x"), info.get("predicted_t")
+        prev = self.s.prev_plan
+        if px is None or pt is None:
+            return True
+        if prev is None:
+            return False
+        pt, px = np.asarray(pt, float), np.asarray(px, float)
+        t0, x0 = prev
+        lo, hi = max(pt[0], t0[0]), min(pt[-1], t0[-1])
+        if hi <= lo:
+            return False
+        tt = np.linspace(lo, hi, 10)
+        a = np.stack([np.interp(tt, pt, px[:, j]) for j in range(6, 9)], axis=1)
+        b = np.stack([np.interp(tt, t0, x0[:, j]) for j in range(6, 9)], axis=1)
+        return float(np.max(np.linalg.norm(a - b, axis=1))) <= self.cfg.plan_consistency_m
+
+    def _switch(self, t: float, mode: str, reason: str, x: np.ndarray, ref: Reference) -> None:
+        s = self.s
+        if s.events and s.events[-1].end_s is None:
+            s.events[-1].end_s = t
+        if mode != NMPC:
+            s.events.append(Event(t, reason, mode))
+        u_last = self.comp.history.last.copy()
+        s.u_switch = u_last  # blend from the last command sent ...
+        if mode == FALLBACK:
+            handover = getattr(self.fallback, "handover", None)
+            if callable(handover):
+                # ... unless the PID takes over bumplessly by itself (integrator initialised
+                # from the last command, residual faded out).
+                handover(u_last, x.copy(), t, ref)
+                s.u_switch = None
+            else:
+                self.fallback.reset(x.copy(), t)
+        s.mode = mode
+        s.healthy = 0
+        s.t_switch = t
+
+    def _blend(self, t: float, u: np.ndarray) -> np.ndarray:
+        s, cfg = self.s, self.cfg
+        if s.u_switch is None or cfg.blend_s <= 0:
+            return u
+        a = 1.0 - (t - s.t_switch + cfg.control_period_s) / (cfg.blend_s + cfg.control_period_s)
+        if a <= 0:
+            s.u_switch = None
+            return u
+        return a * s.u_switch + (1 - a) * u
+
+    # ----------------------------------------------------------------------------------------
+    def step(self, t: float, x_meas: np.ndarray, reference: Reference):
+        wall0 = time.perf_counter()
+        s, cfg = self.s, self.cfg
+        x, est_faults = self._estimate(t, x_meas)
+        ref = self._safe_reference(t, x, reference)
+
+        # --- primary, from the delay-compensated state (skipped without a finite estimate) ----
+        u_p, info_p, p_faults, elapsed_ms, injected = None, {}, [], 0.0, 0.0
+        if "nonfinite_state" not in est_faults:
+            if cfg.delay_compensation:
+                t_hat, x_hat = self.comp.predict(t, x)
+            else:
+                t_hat, x_hat = t, x
+            w0 = time.perf_counter()
+            u_p, info_p = self.primary.step(t_hat, x_hat, ref)
+            info_p = dict(info_p or {})
+            injected = float(info_p.get("injected_latency_ms", 0.0))
+            elapsed_ms = (time.perf_counter() - w0) * 1e3 + injected
+            p_faults = self._check_primary(u_p, info_p, elapsed_ms, t_hat)
+            if "deadline_miss" in p_faults:
+                s.deadline_misses += 1
+            if cfg.battery_reserve_pct is not None and s.landing is None:
+                px = info_p.get("predicted_x")
+                soc_pred = float(np.asarray(px)[-1, ISOC]) if px is not None else x[ISOC]
+                if not np.isfinite(soc_pred):
+                    soc_pred = x[ISOC]
+                if min(soc_pred, x[ISOC]) < cfg.battery_reserve_pct:
+                    self._start_landing(t, x, soc_pred)
+                    ref = s.landing
+        faults = est_faults + p_faults
+
+        # --- mode logic -------------------------------------------------------------------
+        if s.mode == NMPC and faults:
+            self._switch(t, FALLBACK, ",".join(faults), x, ref)
+        elif s.mode == FALLBACK:
+            ok = not faults and self._plan_consistent(info_p)
+            s.healthy = s.healthy + 1 if ok else 0
+            if s.healthy >= cfg.rearm_after:
+                self._switch(t, NMPC, "rearmed", x, ref)
+        if s.landing is not None and t >= s.landing_end_s and x[8] > -cfg.touchdown_m:
+            if s.mode != LANDED:
+                self._switch(t, LANDED, "touchdown", x, ref)
+
+        # --- command ----------------------------------------------------------------------
+        info_f = {}
+        if s.mode == NMPC:
+            u = np.asarray(u_p, float)
+        elif s.mode == LANDED:
+            u = self.u_trim.copy()
+            u[2] = self.lo[2]  # motors to idle on the ground
+        else:
+            u, info_f = self.fallback.step(t, x, ref)
+            u = np.asarray(u, float)
+        u = self._blend(t, u)
+        if u.shape != self.lo.shape or not np.all(np.isfinite(u)):
+            u = self.comp.history.last.copy()
+            if not np.all(np.isfinite(u)):
+                u = self.u_trim.copy()
+        u = np.clip(u, self.lo, self.hi)
+
+        # Release time: an on-time NMPC command when it is ready; a late one is dropped at the
+        # deadline and the fallback's command goes out then.
+        total_ms = (time.perf_counter() - wall0) * 1e3 + injected
+        if "deadline_miss" in p_faults:
+            fallback_ms = total_ms - elapsed_ms
+            latency_ms = cfg.deadline_ms + max(fallback_ms, 0.0)
+        else:
+            latency_ms = total_ms
+        latency_ms = min(latency_ms, cfg.control_period_s * 1e3)
+        self.comp.record(t, u, latency_ms * 1e-3)
+
+        if "nonfinite_state" not in est_faults:
+            s.last_good_t = t
+            s.last_x = x.copy()
+        s.last_t = t
+        if "predicted_x" in info_p and info_p.get("predicted_t") is not None:
+            px = np.asarray(info_p["predicted_x"], float)
+            if np.all(np.isfinite(px)):
+                s.prev_plan = (np.asarray(info_p["predicted_t"], float), px)
+
+        info = {
+            "status": "ok",
+            "mode": s.mode,
+            "faults": ",".join(faults),
+            "solve_ms": float(info_p.get("solve_ms", elapsed_ms)) if info_p else 0.0,
+            "nmpc_ms": elapsed_ms,
+            "supervisor_ms": total_ms,
+            "latency_s": latency_ms * 1e-3,
+            "deadline_miss": "deadline_miss" in p_faults,
+            "nmpc_status": str(info_p.get("status", "skipped")) if info_p else "skipped",
+            "iterations": info_p.get("iterations", np.nan),
+            "cost": info_p.get("cost", np.nan),
+        }
+        if "predicted_x" in info_p:
+            info["predicted_x"] = info_p["predicted_x"]
+            info["predicted_t"] = info_p.get("predicted_t")
+        if info_f:
+            info["fallback_status"] = str(info_f.get("status", "ok"))
+        return u, info
+
+
+class _Clamped(Reference):
+    """``inner`` with NED z limited to ``z_limit`` (at least that high above the ground)."""
+
+    def __init__(self, inner: Reference, z_limit: float):
+        self.inner, self.z_limit = inner, z_limit
+
+    def states(self, t) -> np.ndarray:
+        out = self.inner.states(t)
+        below = out[:, 8] > self.z_limit
+        out[below, 8] = self.z_limit
+        out[below, 2] = np.minimum(out[below, 2], 0.0)
+        return out
