@@ -1,0 +1,218 @@
+"""A lower bound on the battery any controller can use for a manoeuvre (convex relaxation, SOCP).
+
+Relaxation of the full 14-state problem (report 6.1, issue 5), solved with cvxpy:
+
+* translational point mass only, exact zero-order-hold discretisation at the control period h:
+  ``v+ = v + h a``, ``p+ = p + h v + h^2/2 a``, ``a = (F + D0 + d)/m + g e_z`` (NED);
+  the attitude and the gimbal are dropped, so the world thrust vector ``F`` is free in a tilt cone
+  ``-e_z' F >= cos(theta_max) Gamma`` (the attitude loop can point it anywhere there);
+* drag: the still-vehicle drag of the mean wind ``D0`` exactly, plus a free force ``|d| <= delta``
+  that covers every drag variation at speeds ``|v| <= v_cap`` and gusts up to 3 sigma
+  (``|f(u) - f(w)| <= (|u| + |w|) |u - w|`` for ``f(u) = k |u| u``);
+* thrust magnitude limits of eq. 7, ``T(0) <= Gamma <= T(1)``, made convex by lossless
+  convexification (Acikmese & Ploen 2007): ``|F| <= Gamma`` replaces ``|F| = Gamma``; with a
+  nondecreasing cost of Gamma the optimum has ``|F| = Gamma``, so nothing is lost;
+* the cost, current (charge) or electrical power (energy), as a convex nondecreasing
+  *under-estimator* of the model's curve of thrust: the lower convex envelope of the
+  nondecreasing lower envelope, as a max of affine functions, shifted down by its largest excess
+  over a 10x finer grid, so that it lies below the true curve everywhere on [T(0), T(1)].
+  Power uses the terminal voltage at the lowest SOC reachable in the manoeuvre (V grows with SOC);
+* start at the manoeuvre's initial position and velocity; end within the manoeuvre's tolerance of
+  the target with speed <= ``end_speed_mps``, above the ground (``z <= 0``).
+
+Every flight of the real model in that class maps to a feasible point of the relaxation with a
+cost no larger than its true use (Jensen's inequality on each control period, as the cost is convex
+in F), so the optimum is a lower bound for every run that reaches the target without touching the
+ground, tilting the thrust beyond ``theta_max`` or exceeding ``v_cap``. As the model's current
+depends on thrust alone, the bound is close to the hover draw times the duration: by Jensen, any
+manoeuvre that starts and ends at rest needs an average thrust of m g. The gap above hover is what
+a controller spends on the manoeuvre itself.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..energy import MAH_PER_AS, current_at, hover_use, power_at, thrust_at
+from ..errors import InputError
+from ..model import PI, param_vector
+from ..parameters import Params, load_params
+
+
+@dataclass
+class Underestimator:
+    """``f(T) >= max_j (slope_j T + offset_j)`` on ``[t_lo_n, t_hi_n]``."""
+
+    slope: np.ndarray
+    offset: np.ndarray
+    t_lo_n: float
+    t_hi_n: float
+    max_gap: float  # largest (f - estimate) on the check grid: how tight it is
+
+    def __call__(self, t_n):
+        t = np.atleast_1d(np.asarray(t_n, float))
+        return np.max(self.slope[None, :] * t[:, None] + self.offset[None, :], axis=1)
+
+
+def convex_underestimator(t_n: np.ndarray, f: np.ndarray, pieces: int = 48) -> Underestimator:
+    """Convex nondecreasing minorant of samples ``f(t_n)`` (``t_n`` increasing, fine grid)."""
+    t_n, f = np.asarray(t_n, float), np.asarray(f, float)
+    mono = np.minimum.accumulate(f[::-1])[::-1]  # min over T' >= T: nondecreasing, <= f
+    # lower convex hull (monotone chain)
+    hull: list[int] = []
+    for i in range(t_n.size):
+        while len(hull) >= 2:
+            a, b = hull[-2], hull[-1]
+            da, db = t_n[b] - t_n[a], mono[b] - mono[a]
+            cross = da * (mono[i] - mono[a]) - db * (t_n[i] - t_n[a])
+            if cross <= 0:
+                hull.pop()
+            else:
+                break
+        hull.append(i)
+    h = np.array(hull)
+    slope = np.diff(mono[h]) / np.diff(t_n[h])
+    offset = mono[h[:-1]] - slope * t_n[h[:-1]]
+    slope = np.maximum(slope, 0.0)  # nondecreasing (guards round-off on flat parts)
+    if slope.size > pieces:  # a subset of the supporting lines is still a minorant
+        keep = np.unique(np.linspace(0, slope.size - 1, pieces).round().astype(int))
+        slope, offset = slope[keep], offset[keep]
+    return Underestimator(slope, offset, float(t_n[0]), float(t_n[-1]), 0.0)
+
+
+def curve_underestimator(params: Params, measure: str, soc_pct: float, n: int = 2001):
+    """Under-estimator of current [A] (``measure="charge"``) or power [W] (``"energy"``) vs T."""
+    d_f = np.linspace(0.0, 1.0, n)
+    fine = np.linspace(0.0, 1.0, 10 * (n - 1) + 1)
+    a_diff = params.battery["current_a"]["a_diff"]
+    dd = 0.0 if a_diff >= 0 else 1.0  # the yaw differential term can only lower I if a_diff < 0
+
+    def curve(x):
+        if measure == "charge":
+            return current_at(params, x, dd)
+        return power_at(params, x, soc_pct, dd)
+
+    t, tf = thrust_at(params, d_f), thrust_at(params, fine)
+    if np.any(np.diff(t) <= 0):
+        raise InputError("parameters: key 'thrust_n': T(dF) must increase on [0, 1] for the bound")
+    est = convex_underestimator(t, curve(d_f))
+    excess = est(tf) - curve(fine)
+    shift = max(0.0, float(np.max(excess))) + 1e-9
+    est.offset = est.offset - shift
+    est.max_gap = float(np.max(curve(fine) - est(tf)))
+    return est
+
+
+@dataclass
+class BoundProblem:
+    """Start/target [m, NED], initial velocity [m/s], duration [s], tolerance [m], mean wind."""
+
+    start_m: tuple
+    target_m: tuple
+    duration_s: float
+    tolerance_m: float = 0.05
+    start_velocity_mps: tuple = (0.0, 0.0, 0.0)
+    wind_mps: tuple = (0.0, 0.0, 0.0)
+    gust_std_mps: float = 0.0
+
+
+def solve_bound(
+    problem: BoundProblem,
+    params: Params | None = None,
+    *,
+    dt_s: float = 0.02,
+    tilt_max_deg: float = 60.0,
+    v_cap_mps: float = 2.0,
+    end_speed_mps: float = 0.2,
+) -> dict:
+    """Solve the charge and the energy relaxations; dict of bounds, hover use and diagnostics."""
+    import cvxpy as cp
+
+    params = params or load_params()
+    pv = param_vector(params)
+    m, g = pv[PI["mass_kg"]], pv[PI["gravity_mps2"]]
+    k_drag = 0.5 * pv[PI["air_density_kgm3"]] * pv[PI["drag_area_m2"]]
+    T = float(problem.duration_s)
+    if not (math.isfinite(T) and T > 0):
+        raise InputError(f"bound: duration expected a positive number of seconds, got {T}")
+    n = max(1, int(round(T / dt_s)))
+    h = T / n
+    w = np.asarray(problem.wind_mps, float)
+    d0 = k_drag * np.linalg.norm(w) * w
+    r = v_cap_mps + 3.0 * problem.gust_std_mps * math.sqrt(1 + 1 + 1 / 9)
+    delta = k_drag * (2 * np.linalg.norm(w) + r) * r
+
+    cap_ah = params.battery["capacity_ah"]
+    soc0 = params.battery["initial_soc_pct"]
+    i_max = float(current_at(params, 1.0, 0.0)[0])
+    soc_lo = soc0 - 100.0 * i_max * T / (3600.0 * cap_ah)  # lowest SOC reachable in T
+
+    p = cp.Variable((n + 1, 3))
+    v = cp.Variable((n + 1, 3))
+    F = cp.Variable((n, 3))
+    gam = cp.Variable(n)
+    dist = cp.Variable((n, 3))
+    cost = cp.Variable(n)
+    a = (F + dist + d0[None, :]) / m + np.array([0.0, 0.0, g])[None, :]
+    cos_tilt = math.cos(math.radians(tilt_max_deg))
+    target = np.asarray(problem.target_m, float)
+    base = [
+        p[0] == np.asarray(problem.start_m, float),
+        v[0] == np.asarray(problem.start_velocity_mps, float),
+        v[1:] == v[:-1] + h * a,
+        p[1:] == p[:-1] + h * v[:-1] + 0.5 * h * h * a,
+        cp.norm(F, 2, axis=1) <= gam,
+        gam >= thrust_at(params, 0.0).item(),
+        gam <= thrust_at(params, 1.0).item(),
+        cp.norm(dist, 2, axis=1) <= delta,
+        cp.norm(v, 2, axis=1) <= v_cap_mps,
+        p[:, 2] <= 0.0,
+        cp.norm(p[n] - target) <= problem.tolerance_m,
+        cp.norm(v[n]) <= end_speed_mps,
+    ]
+    tilt = -F[:, 2] >= cos_tilt * gam
+    out = {"nodes": n, "dt_s": h, "tilt_max_deg": tilt_max_deg, "v_cap_mps": v_cap_mps,
+           "end_speed_mps": end_speed_mps, "drag_allowance_n": float(delta)}  # fmt: skip
+    for measure, key in (("charge", "charge_mah"), ("energy", "energy_wh")):
+        est = curve_underestimator(params, measure, soc_lo)
+        pieces = [cost >= est.slope[j] * gam + est.offset[j] for j in range(est.slope.size)]
+        prob = cp.Problem(cp.Minimize(h * cp.sum(cost)), base + [tilt] + pieces)
+        prob.solve(solver=cp.CLARABEL)
+        if prob.status not in ("optimal", "optimal_inaccurate"):
+            raise InputError(
+                f"bound: relaxation {prob.status} (target unreachable in {T:g} s within the "
+                "thrust and tilt limits?)"
+            )
+        val = float(prob.value)
+        scale = MAH_PER_AS if measure == "charge" else 1.0 / 3600.0
+        out[key] = val * scale
+        out[f"{key}_curve_gap"] = est.max_gap
+        lost = float(np.max(np.asarray(gam.value) - np.linalg.norm(F.value, axis=1)))
+        out[f"{key}_lossless_gap_n"] = lost
+        out[f"{key}_tilt_active"] = bool(np.max(np.abs(tilt.dual_value)) > 1e-6)
+        out[f"{key}_status"] = prob.status
+    out["soc_used_pct"] = out["charge_mah"] / (cap_ah * 1000.0) * 100.0
+    hov = hover_use(params, T)
+    out["hover_charge_mah"] = hov["charge_mah"]
+    out["hover_energy_wh"] = hov["energy_wh"]
+    out["charge_mah_above_hover"] = out["charge_mah"] - hov["charge_mah"]
+    out["energy_wh_above_hover"] = out["energy_wh"] - hov["energy_wh"]
+    return out
+
+
+def problem_for_manoeuvre(man, params: Params) -> BoundProblem:
+    """Translational start, target, duration and wind of a manoeuvre (``energympc.manoeuvres``)."""
+    x0 = np.asarray(man.x0(params), float)
+    ref = man.reference()
+    target = ref.position(man.duration_s)
+    wind = man.wind_model()
+    wv = (0.0, 0.0, 0.0) if wind is None else tuple(wind.mean_velocity_mps)
+    gust = 0.0 if wind is None else float(wind.gust_std_mps)
+    return BoundProblem(
+        start_m=tuple(x0[6:9]), target_m=tuple(target), duration_s=float(man.duration_s),
+        tolerance_m=float(man.tolerance_m), start_velocity_mps=tuple(x0[0:3]),
+        wind_mps=wv, gust_std_mps=gust,
+    )  # fmt: skip
