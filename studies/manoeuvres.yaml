@@ -1,0 +1,1 @@
+../energympc/data/manoeuvres.yaml
