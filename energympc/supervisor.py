@@ -61,6 +61,7 @@ class SupervisorConfig:
     battery_reserve_pct: float | None = None
     land_hold_s: float = 1.0
     land_descent_mps: float = 0.3
+    flare_m: float = 0.15
     touchdown_m: float = 0.03  # landed when this close to the ground after the descent
 
     @property
@@ -116,6 +117,7 @@ class Supervisor:
         params: Params,
         constraints: Constraints | None = None,
         config: SupervisorConfig | None = None,
+        clock=time.perf_counter,
     ):
         self.primary, self.fallback = primary, fallback
         self.cfg = config or SupervisorConfig()
@@ -125,11 +127,16 @@ class Supervisor:
         self.u_trim = np.clip(hover_trim(_param_vector(params)), self.lo, self.hi)
         self.comp = DelayCompensator(params, self.cfg.delay_s)
         self.name = f"supervised {getattr(primary, 'name', 'nmpc')}"
+        self.clock = clock  # seconds; injectable so that tests of timing logic are exact
         self.s = _State()
 
     # ----------------------------------------------------------------------------------------
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
         self.s = _State()
+        x0 = np.asarray(x0, float)
+        if x0.shape == (NX,) and np.all(np.isfinite(x0)):
+            self.s.last_t = self.s.last_good_t = t0
+            self.s.last_x = x0.copy()
         self.comp.reset(self.u_trim)
         self.primary.reset(np.asarray(x0, float), t0)
         self.fallback.reset(np.asarray(x0, float), t0)
@@ -193,10 +200,15 @@ class Supervisor:
         cfg, s = self.cfg, self.s
         p = x[6:9].copy()
         yaw = float(quat.to_euler(x[9:13])[2])
-        t_desc = max(abs(p[2]) / cfg.land_descent_mps, 0.1)
-        ts = [t, t + cfg.land_hold_s, t + cfg.land_hold_s + t_desc]
-        pts = [p, p, np.array([p[0], p[1], 0.0])]
-        s.landing = TimeSeries(ts, pts, [yaw] * 3, source="supervisor landing")
+        # descend at land_descent_mps to flare_m above the ground, then touch down at a quarter
+        # of that speed (the shape-preserving interpolation keeps the profile monotone)
+        flare = min(cfg.flare_m, abs(p[2]))
+        t_desc = max((abs(p[2]) - flare) / cfg.land_descent_mps, 0.1)
+        t_flare = max(flare / (0.25 * cfg.land_descent_mps), 0.1)
+        t1 = t + cfg.land_hold_s
+        ts = [t, t1, t1 + t_desc, t1 + t_desc + t_flare]
+        pts = [p, p, np.array([p[0], p[1], -flare]), np.array([p[0], p[1], 0.0])]
+        s.landing = TimeSeries(ts, pts, [yaw] * 4, source="supervisor landing")
         s.landing_end_s = ts[-1]
         s.notes.append({"t_s": t, "event": "battery_reserve_hold_and_land",
                         "soc_predicted_pct": float(soc_pred)})  # fmt: skip
@@ -277,7 +289,7 @@ class Supervisor:
 
     # ----------------------------------------------------------------------------------------
     def step(self, t: float, x_meas: np.ndarray, reference: Reference):
-        wall0 = time.perf_counter()
+        wall0 = self.clock()
         s, cfg = self.s, self.cfg
         x, est_faults = self._estimate(t, x_meas)
         ref = self._safe_reference(t, x, reference)
@@ -289,11 +301,11 @@ class Supervisor:
                 t_hat, x_hat = self.comp.predict(t, x)
             else:
                 t_hat, x_hat = t, x
-            w0 = time.perf_counter()
+            w0 = self.clock()
             u_p, info_p = self.primary.step(t_hat, x_hat, ref)
             info_p = dict(info_p or {})
             injected = float(info_p.get("injected_latency_ms", 0.0))
-            elapsed_ms = (time.perf_counter() - w0) * 1e3 + injected
+            elapsed_ms = (self.clock() - w0) * 1e3 + injected
             p_faults = self._check_primary(u_p, info_p, elapsed_ms, t_hat)
             if "deadline_miss" in p_faults:
                 s.deadline_misses += 1
@@ -338,7 +350,7 @@ class Supervisor:
 
         # Release time: an on-time NMPC command when it is ready; a late one is dropped at the
         # deadline and the fallback's command goes out then.
-        total_ms = (time.perf_counter() - wall0) * 1e3 + injected
+        total_ms = (self.clock() - wall0) * 1e3 + injected
         if "deadline_miss" in p_faults:
             fallback_ms = total_ms - elapsed_ms
             latency_ms = cfg.deadline_ms + max(fallback_ms, 0.0)
