@@ -1,0 +1,217 @@
+"""Run one manoeuvre in closed loop on the simulator (200 Hz plant, 50 Hz controller, 28 ms input
+delay by default) and report tracking and battery use.
+
+Wind, gusts and model mismatch (the plant runs on perturbed parameters while the controller keeps
+the nominal ones, report 4.1) are options. ``--out DIR`` writes the run log (``run.csv``, one row
+per plant step; ``controls.csv``, one row per control step), ``metrics.json`` and PNG plots of
+states, inputs, current and SOC, only once the run has succeeded.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from ._common import finite_float, nonneg_float, positive_float, print_json
+
+HELP = "closed-loop simulation of a manoeuvre (tracking, current, SOC, energy)"
+
+
+def add_arguments(p) -> None:
+    p.add_argument(
+        "--manoeuvre",
+        default="hover",
+        metavar="ID",
+        help="manoeuvre id from the library (default: hover)",
+    )
+    p.add_argument(
+        "--manoeuvres",
+        metavar="FILE",
+        help="manoeuvre library YAML (default: the shipped studies/manoeuvres.yaml)",
+    )
+    p.add_argument(
+        "--controller",
+        default="pid",
+        metavar="NAME",
+        help="controller (default: pid; see energympc.controllers)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="simulated time [s] (default: the manoeuvre's)",
+    )
+    p.add_argument(
+        "--wind-speed",
+        type=nonneg_float,
+        metavar="MPS",
+        help="mean wind speed [m/s] (overrides the manoeuvre's wind)",
+    )
+    p.add_argument(
+        "--wind-from",
+        type=finite_float,
+        metavar="DEG",
+        help="direction the wind blows from, clockwise from North [deg] (default 45)",
+    )
+    p.add_argument(
+        "--gust",
+        type=nonneg_float,
+        metavar="MPS",
+        help="gust standard deviation per horizontal axis [m/s]",
+    )
+    p.add_argument(
+        "--mismatch",
+        metavar="SPEC",
+        help="plant parameter factors, e.g. 'mass=1.2,inertia=0.7,thrust=0.95' "
+        "(groups: mass, inertia, thrust, diff_torque, gimbal, or dotted keys)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the gusts (default 0)")
+    p.add_argument("--params", metavar="FILE", help="vehicle parameter file (default: tvc2.yaml)")
+    p.add_argument(
+        "--constraints",
+        metavar="FILE",
+        help="constraints file (default: the shipped constraints.yaml)",
+    )
+    p.add_argument(
+        "--plant-rate",
+        type=positive_float,
+        default=200.0,
+        metavar="HZ",
+        help="plant integration rate [Hz] (default 200)",
+    )
+    p.add_argument(
+        "--control-rate",
+        type=positive_float,
+        default=50.0,
+        metavar="HZ",
+        help="controller rate [Hz], plant rate / control rate must be an integer (default 50)",
+    )
+    p.add_argument(
+        "--delay-ms",
+        type=nonneg_float,
+        metavar="MS",
+        help="input delay [ms] of the plant, also the one the controller compensates "
+        "(default: the parameter file's, 28 ms identified)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
+    p.add_argument("--out", metavar="DIR",
+                   help="write run.csv, controls.csv, metrics.json, PNG plots to DIR")  # fmt: skip
+
+
+def _finite_or_none(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        out[k] = v
+    return out
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from ..controllers import make_controller
+    from ..errors import InputError
+    from ..manoeuvres import get_manoeuvre
+    from ..mismatch import Mismatch
+    from ..parameters import load_constraints, load_params
+    from ..simulation import Wind, simulate
+
+    # Validate everything before running (and before writing anything).
+    out_dir = Path(args.out) if args.out else None
+    if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out: '{out_dir}' exists and is not a directory")
+    params = load_params(args.params)
+    constraints = load_constraints(args.constraints)
+    man = get_manoeuvre(args.manoeuvre, args.manoeuvres)
+    mismatch = Mismatch.parse(args.mismatch) if args.mismatch else Mismatch()
+    plant_params = mismatch.apply(params)
+    duration = args.duration if args.duration is not None else man.duration_s
+    wind = man.wind_model()
+    if args.wind_speed is not None or args.wind_from is not None or args.gust is not None:
+        base = wind or Wind(0.0, 45.0, 0.0)
+        wind = Wind(
+            base.speed_mps if args.wind_speed is None else args.wind_speed,
+            base.from_deg if args.wind_from is None else args.wind_from,
+            base.gust_std_mps if args.gust is None else args.gust,
+        )
+    delay_s = None if args.delay_ms is None else args.delay_ms / 1000.0
+    ratio = args.plant_rate / args.control_rate
+    if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
+        raise InputError(
+            f"--plant-rate/--control-rate: plant rate {args.plant_rate:g} Hz must be an integer "
+            f"multiple of the control rate {args.control_rate:g} Hz"
+        )
+
+    controller = make_controller(
+        args.controller, params, constraints, control_rate_hz=args.control_rate,
+        delay_s=params.input_delay_s if delay_s is None else delay_s,
+    )  # fmt: skip
+    res = simulate(
+        controller, man.reference(), duration, params, x0=man.x0(params),
+        plant_params=plant_params, plant_rate_hz=args.plant_rate,
+        control_rate_hz=args.control_rate, delay_s=delay_s, wind=wind, seed=args.seed,
+        u_bounds=(constraints.u_lower, constraints.u_upper),
+    )  # fmt: skip
+    m = dict(res.metrics)
+    target = np.asarray(man.target_position(), float)
+    final_pos = res.df[["pn_m", "pe_m", "pd_m"]].to_numpy()[-1]
+    m["distance_to_target_m"] = float(np.linalg.norm(final_pos - target))
+    m["reached"] = bool(m["finite"] and m["distance_to_target_m"] <= man.tolerance_m)
+    summary = {
+        "manoeuvre": man.id,
+        "controller": getattr(controller, "name", args.controller),
+        **m,
+        "tolerance_m": man.tolerance_m,
+        "wind": None
+        if wind is None
+        else {"speed_mps": wind.speed_mps, "from_deg": wind.from_deg,
+              "gust_std_mps": wind.gust_std_mps},
+        "mismatch": dict(mismatch.factors),
+        "seed": args.seed,
+        "plant_rate_hz": args.plant_rate,
+        "control_rate_hz": args.control_rate,
+        "delay_s": params.input_delay_s if delay_s is None else delay_s,
+        "params": params.source,
+    }  # fmt: skip
+    summary = _finite_or_none(summary)
+
+    if out_dir is not None:
+        from ..io.atomic import write_csv, write_json
+        from ..plots import save_run_plots
+
+        write_csv(out_dir / "run.csv", res.df)
+        write_csv(out_dir / "controls.csv", res.controls)
+        save_run_plots(res, out_dir, plant_params.battery["capacity_ah"],
+                       title=f"{man.id} ({summary['controller']})")  # fmt: skip
+        write_json(out_dir / "metrics.json", summary)
+
+    if args.json:
+        print_json(summary)
+    else:
+        w = "none" if wind is None else f"{wind.speed_mps:g} m/s from {wind.from_deg:g} deg"
+        print(f"{man.id} with {summary['controller']}: {man.description}")
+        print(f"  duration {m['duration_s']:.2f} s, wind {w}"
+              + (f", mismatch {args.mismatch}" if args.mismatch else ""))  # fmt: skip
+        print(
+            f"  position error final {m['final_position_error_m']:.3f} m, "
+            f"max {m['max_position_error_m']:.3f} m, rms {m['tracking_rms_m']:.3f} m; "
+            f"reached: {'yes' if m['reached'] else 'no'} (tolerance {man.tolerance_m:g} m)"
+        )
+        st = m["settling_time_s"]
+        print(
+            f"  settling (5 cm) {'never' if not math.isfinite(st) else f'{st:.2f} s'}, "
+            f"max tilt {m['max_tilt_deg']:.1f} deg, "
+            f"final attitude error {m['final_attitude_error_deg']:.2f} deg"
+        )
+        print(
+            f"  battery: SOC used {m['soc_used_pct']:.3f} %, charge {m['charge_used_mah']:.1f} "
+            f"mAh, energy {m['energy_used_wh']:.3f} Wh, peak current {m['peak_current_a']:.1f} A"
+        )
+        print(
+            f"  controller: median {m['solve_ms_median']:.3f} ms, "
+            f"p99 {m['solve_ms_p99']:.3f} ms, failures {m['controller_failures']}"
+        )
+        if out_dir is not None:
+            print(f"  wrote {out_dir}/run.csv, controls.csv, metrics.json and plots")
+    return 0

@@ -1,0 +1,52 @@
+"""Controller registry: name -> factory, shared by ``energympc simulate`` and the studies.
+
+A factory is called as ``factory(params, constraints, **options)`` and returns an object that
+follows :class:`energympc.controller.Controller`. Register another controller with::
+
+    @register("nmpc", "the report's tracking NMPC (embedded RTI solver)")
+    def _nmpc(params, constraints, **options):
+        from .nmpc import NMPCController
+        return NMPCController(params, constraints, **options)
+
+Imports live inside the factories so that listing the names stays cheap.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from .errors import InputError
+from .parameters import Constraints, Params
+
+_FACTORIES: dict[str, tuple[Callable, str]] = {}
+
+
+def register(name: str, help_text: str = ""):
+    """Decorator registering ``factory(params, constraints, **options)`` under ``name``."""
+
+    def deco(factory):
+        _FACTORIES[name] = (factory, help_text)
+        return factory
+
+    return deco
+
+
+def available() -> dict[str, str]:
+    """Registered names -> one-line description."""
+    return {k: v[1] for k, v in sorted(_FACTORIES.items())}
+
+
+def make_controller(name: str, params: Params, constraints: Constraints, **options):
+    """Build the controller registered as ``name``; unknown names list the available ones."""
+    if name not in _FACTORIES:
+        raise InputError(
+            f"--controller: unknown controller '{name}'; available: {', '.join(available())}"
+        )
+    return _FACTORIES[name][0](params, constraints, **options)
+
+
+@register("pid", "cascaded PID position/attitude controller (the report's main control)")
+def _pid(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
+    from .pid import CascadedPID
+
+    return CascadedPID(params, constraints, delay_s=delay_s, control_rate_hz=control_rate_hz)
