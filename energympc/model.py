@@ -226,6 +226,8 @@ def _real_root_in(c2, c1, c0, lo=-1.0, hi=1.0):
     """Root of c2 s^2 + c1 s + c0 = 0 inside [lo, hi] closest to the linear solution."""
     roots = np.roots([c2, c1, c0]) if abs(c2) > 1e-12 else np.array([-c0 / c1])
     roots = roots[np.isreal(roots)].real
+    if roots.size == 0:  # value beyond the parabola's extremum: the vertex is the closest reach
+        return float(-c1 / (2 * c2))
     lin = -c0 / c1
     inside = [r for r in roots if lo - 1e-9 <= r <= hi + 1e-9]
     return float(min(inside or roots, key=lambda r: abs(r - lin)))
