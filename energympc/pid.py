@@ -320,16 +320,7 @@ class CascadedPID:
         b3 = quat.rotation_matrix(q) @ E3
         T_min = g.thrust_min_frac * self.mass * self.g
         T_axis = max(float(-f @ b3), T_min)
-        T, tz, cxcy = T_axis, s.tz_prev, 1.0
-        for _ in range(3):
-            sx, wy, tz, cxcy = self._gimbal(M, T, tz)
-            T = T_axis / cxcy
-        tx = math.asin(np.clip(sx, -1, 1))
-        ty = math.asin(np.clip(wy / math.cos(tx), -1, 1))
-        dR, dP = servo_for_angles(tx, ty, self.pv)
-        dF = throttle_for_thrust(T, self.pv)
-        dFd = diff_for_torque(tz, self.pv)
-        u_raw = np.array([dR, dP, dF, dFd])
+        u_raw, T, tz, cxcy = self.invert_wrench(T_axis, M, s.tz_prev)
         u = np.clip(u_raw, self.lo, self.hi)
         sat = np.abs(u - u_raw) > 1e-9
         # The inverse maps clip to [0, 1] / [-1, 1] themselves: detect unreachable demands.
@@ -366,25 +357,35 @@ class CascadedPID:
         }
         return u, aux
 
-    def _gimbal(self, M, T, tz):
-        """Solve eq. 5 for (sin theta_x, sin theta_y cos theta_x) and T_z (see module doc)."""
-        a = self.rz * T
-        sx = wy = 0.0
-        cxcy = 1.0
-        for _ in range(2):
-            # [-a, -tz; tz, -a] [sx, wy] = [Mx, My]
-            det = a * a + tz * tz
-            sx = (-a * M[0] - tz * M[1]) / det
-            wy = (tz * M[0] - a * M[1]) / det
-            # Limit to what the gimbal reaches: keeps cos() well defined; clipping of the
-            # servo commands (and the anti-windup) happens after.
-            sx = float(np.clip(sx, -0.5, 0.5))
-            wy = float(np.clip(wy, -0.5, 0.5))
-            cx = math.sqrt(1 - sx * sx)
-            cy = math.sqrt(max(1 - (wy / cx) ** 2, 0.0))
-            cxcy = cx * cy
+    def invert_wrench(self, T_axis: float, M, tz_guess: float = 0.0):
+        """Inputs (not clipped) giving thrust ``T_axis`` [N] along the body axis and body moment
+        ``M`` [N m] under eq. 3-5, 7, 8, 12; returns (u_raw, T, T_z, cos(tx) cos(ty))."""
+        T, tz = T_axis, tz_guess
+        for _ in range(4):  # fixed point on the couplings through T and T_z (small angles)
+            sx, wy, cxcy = self._gimbal(M, T, tz)
             tz = -M[2] / cxcy
-        return sx, wy, tz, cxcy
+            T = T_axis / cxcy
+        sx, wy, cxcy = self._gimbal(M, T, tz)
+        tx = math.asin(sx)
+        ty = math.asin(np.clip(wy / math.cos(tx), -1, 1))
+        dR, dP = servo_for_angles(tx, ty, self.pv)
+        u_raw = np.array([dR, dP, throttle_for_thrust(T, self.pv), diff_for_torque(tz, self.pv)])
+        return u_raw, T, tz, cxcy
+
+    def _gimbal(self, M, T, tz):
+        """Solve eq. 5 for s_x = sin(theta_x), w = sin(theta_y) cos(theta_x) given T and T_z:
+        [-a, -T_z; T_z, -a] [s_x, w] = [M_x, M_y] with a = r_z T (see the module docstring)."""
+        a = self.rz * T
+        det = a * a + tz * tz
+        sx = (-a * M[0] + tz * M[1]) / det
+        wy = (-tz * M[0] - a * M[1]) / det
+        # Beyond what the gimbal reaches anyway: keeps the trigonometry defined; the servo
+        # commands are clipped (and the anti-windup engaged) afterwards.
+        sx = float(np.clip(sx, -0.5, 0.5))
+        wy = float(np.clip(wy, -0.5, 0.5))
+        cx = math.sqrt(1 - sx * sx)
+        cxcy = cx * math.sqrt(max(1 - (wy / cx) ** 2, 0.0))
+        return sx, wy, cxcy
 
     def _diff_torque(self, dFdiff):
         return float(diff_torque(dFdiff, self.pv))
