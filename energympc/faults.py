@@ -137,3 +137,21 @@ def parse_inject(latency_ms=None, latency_every=None, fail_every=None, nan_every
         "nan_every": nan_every,
     }
     return spec if any(v is not None for v in spec.values()) else None
+
+
+def wrap_controller(ctrl, spec: dict | None):
+    """Apply the controller faults of a :func:`parse_inject` spec (latency, failures)."""
+    if not spec:
+        return ctrl
+    if spec.get("latency_ms") is not None:
+        ctrl = LatencySpikes(ctrl, spec["latency_ms"], spec["latency_every"])
+    if spec.get("fail_every") is not None:
+        ctrl = FailingSolver(ctrl, every=spec["fail_every"])
+    return ctrl
+
+
+def measurement(spec: dict | None):
+    """The ``measure`` callable of a :func:`parse_inject` spec (None: the true state)."""
+    if not spec or spec.get("nan_every") is None:
+        return None
+    return NonFiniteMeasurement(every=spec["nan_every"])

@@ -372,7 +372,7 @@ class Supervisor:
             "status": "ok",
             "mode": s.mode,
             "faults": ",".join(faults),
-            "solve_ms": float(info_p.get("solve_ms", elapsed_ms)) if info_p else 0.0,
+            "solve_ms": float(info_p.get("solve_ms", elapsed_ms)) if info_p else math.nan,
             "nmpc_ms": elapsed_ms,
             "supervisor_ms": total_ms,
             "latency_s": latency_ms * 1e-3,
@@ -401,3 +401,34 @@ class _Clamped(Reference):
         out[below, 8] = self.z_limit
         out[below, 2] = np.minimum(out[below, 2], 0.0)
         return out
+
+
+# --------------------------------------------------------------------------------------------
+def build_nmpc(params: Params, constraints: Constraints, *, solver="embedded", mode="rti",
+               **overrides):  # fmt: skip
+    """The NMPC of :mod:`energympc.nmpc` from ``constraints.yaml`` tuning plus ``overrides``
+    (any :class:`~energympc.ocp.NMPCConfig` field: ``w_energy``, ``energy_eps``, ...)."""
+    from .nmpc import NMPCConfig, NMPCController
+
+    cfg = NMPCConfig.from_constraints(constraints, **overrides)
+    return NMPCController(cfg, params=params, solver=solver, mode=mode)
+
+
+def build_supervised(
+    params: Params,
+    constraints: Constraints,
+    primary,
+    *,
+    control_rate_hz: float = 50.0,
+    delay_s: float | None = None,
+    config: SupervisorConfig | None = None,
+) -> Supervisor:
+    """``primary`` (an NMPC) supervised with the cascaded PID as fallback."""
+    from .pid import CascadedPID
+
+    delay_s = params.input_delay_s if delay_s is None else delay_s
+    fallback = CascadedPID(params, constraints, delay_s=delay_s, control_rate_hz=control_rate_hz)
+    cfg = config or SupervisorConfig()
+    cfg.control_period_s = 1.0 / control_rate_hz
+    cfg.delay_s = delay_s
+    return Supervisor(primary, fallback, params, constraints, cfg)

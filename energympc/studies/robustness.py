@@ -1,0 +1,163 @@
+"""Monte Carlo robustness study (report 4.1): wind, gusts and model mismatch, supervised NMPC.
+
+Each run draws, from its own seed, a mean wind of U(0, ``wind_max_mps``) from a uniform direction
+with gusts of std U(0, ``gust_max_mps``), and a plant whose mass is scaled by U(0.8, 1.2), inertia
+by U(0.7, 1.3), and every thrust, differential-thrust and gimbal coefficient by U(0.9, 1.1)
+independently (:meth:`energympc.mismatch.Mismatch.random`); the controller keeps the nominal
+model. The *same* draws fly each setting (tracking-only, energy-aware), so their difference is
+the controller's. A run succeeds when the vehicle is airborne (never touched the ground), no state
+is NaN, and it ends within ``success_m`` of the reference.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+SETTINGS = ("tracking", "energy")
+
+
+def default_tasks(runs: int, *, manoeuvre="relocate_2m", settings=SETTINGS, w_energy=0.5,
+                  supervisor=True, seed0=0, **extra) -> list[dict]:  # fmt: skip
+    """One task per (setting, seed); ids are stable so that a study resumes."""
+    tasks = []
+    for setting in settings:
+        for i in range(runs):
+            tasks.append({
+                "task_id": f"{setting}-{seed0 + i:05d}", "setting": setting, "seed": seed0 + i,
+                "manoeuvre": manoeuvre, "w_energy": w_energy if setting == "energy" else 0.0,
+                "supervisor": supervisor, **extra,
+            })  # fmt: skip
+    return tasks
+
+
+def draw_case(seed: int, wind_max_mps=5.0, gust_max_mps=1.0) -> dict:
+    """The disturbances of run ``seed`` (wind, gusts, mismatch factors): same for every setting."""
+    from ..mismatch import Mismatch
+
+    rng = np.random.default_rng([seed, 20240])
+    wind = {
+        "speed_mps": float(rng.uniform(0.0, wind_max_mps)),
+        "from_deg": float(rng.uniform(0.0, 360.0)),
+        "gust_std_mps": float(rng.uniform(0.0, gust_max_mps)),
+    }
+    return {"wind": wind, "mismatch": Mismatch.random(rng).factors}
+
+
+_CACHE: dict = {}
+
+
+def _controller(task: dict, params, constraints):
+    """One compiled NMPC per worker process and setting; tuning is runtime, reset per run."""
+    from ..supervisor import SupervisorConfig, build_nmpc, build_supervised
+
+    key = (task["setting"], task.get("solver", "embedded"), task.get("mode", "rti"),
+           bool(task.get("supervisor", True)), float(task.get("w_energy", 0.0)))  # fmt: skip
+    if key not in _CACHE:
+        from ..commands.run import _default_energy_scale
+
+        w = float(task.get("w_energy", 0.0))
+        tuning = {"w_track": 1.0 - w, "w_energy": w, "energy_measure": "charge_mah",
+                  "energy_scale": _default_energy_scale(params, "charge",
+                                                        constraints.nmpc["horizon_s"])}  # fmt: skip
+        nmpc = build_nmpc(params, constraints, solver=task.get("solver", "embedded"),
+                          mode=task.get("mode", "rti"), **tuning)  # fmt: skip
+        if task.get("supervisor", True):
+            ctrl = build_supervised(params, constraints, nmpc, config=SupervisorConfig())
+        else:
+            from ..delay import DelayCompensated
+
+            ctrl = DelayCompensated(nmpc, params, None, (constraints.u_lower, constraints.u_upper))
+        _CACHE[key] = ctrl
+    return _CACHE[key]
+
+
+def run_case(task: dict) -> dict:
+    """One Monte Carlo run -> a row (units in the names)."""
+    from ..manoeuvres import get_manoeuvre
+    from ..mismatch import Mismatch
+    from ..parameters import load_constraints, load_params
+    from ..simulation import Wind, simulate
+
+    params = load_params(task.get("params_file"))
+    constraints = load_constraints(task.get("constraints_file"))
+    man = get_manoeuvre(task["manoeuvre"], task.get("manoeuvres_file"))
+    case = draw_case(int(task["seed"]), task.get("wind_max_mps", 5.0),
+                     task.get("gust_max_mps", 1.0))  # fmt: skip
+    plant = Mismatch(case["mismatch"]).apply(params)
+    ctrl = _controller(task, params, constraints)
+    wall = time.perf_counter()
+    res = simulate(
+        ctrl, man.reference(), float(task.get("duration_s", man.duration_s)), params,
+        x0=man.x0(params), plant_params=plant, wind=Wind(**case["wind"]),
+        seed=int(task["seed"]), u_bounds=(constraints.u_lower, constraints.u_upper),
+    )  # fmt: skip
+    wall = time.perf_counter() - wall
+    m = res.metrics
+    modes = res.controls["mode"] if "mode" in res.controls else None
+    fb = int((modes == "fallback").sum()) if modes is not None else 0
+    events = ctrl.events(m["duration_s"]) if hasattr(ctrl, "events") else []
+    z_end = float(res.df["pd_m"].iloc[-1])
+    success_m = float(task.get("success_m", 0.3))
+    airborne = bool(not m["ground_contact"] and z_end < -0.05)
+    success = bool(m["finite"] and airborne and m["final_position_error_m"] <= success_m)
+    return {
+        "setting": task["setting"],
+        "seed": int(task["seed"]),
+        "wind_mps": case["wind"]["speed_mps"],
+        "wind_from_deg": case["wind"]["from_deg"],
+        "gust_std_mps": case["wind"]["gust_std_mps"],
+        "mass_factor": case["mismatch"]["mass_kg"],
+        "inertia_factor": case["mismatch"]["inertia_kgm2.xx"],
+        "success": success,
+        "airborne": airborne,
+        "finite": bool(m["finite"]),
+        "final_position_error_m": m["final_position_error_m"],
+        "tracking_rms_m": m["tracking_rms_m"],
+        "max_tilt_deg": m["max_tilt_deg"],
+        "charge_used_mah": m["charge_used_mah"],
+        "energy_used_wh": m["energy_used_wh"],
+        "peak_current_a": m["peak_current_a"],
+        "solve_ms_median": m["solve_ms_median"],
+        "solve_ms_p99": m["solve_ms_p99"],
+        "fallback_steps": fb,
+        "control_steps": len(res.controls),
+        "fallback_events": len([e for e in events if e["mode"] == "fallback"]),
+        "fallback_reasons": sorted({e["reason"] for e in events if e["mode"] == "fallback"}),
+        "deadline_misses": int(getattr(ctrl, "deadline_misses", 0)),
+        "wall_s": wall,
+    }
+
+
+def _q(a, p):
+    a = np.asarray([v for v in a if v is not None and math.isfinite(v)], float)
+    return float(np.percentile(a, p)) if a.size else None
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Per-setting success rate, fallback rate, tracking and battery distributions."""
+    out = {}
+    for setting in sorted({r["setting"] for r in rows if "error" not in r}):
+        rs = [r for r in rows if r.get("setting") == setting and "error" not in r]
+        n = len(rs)
+        out[setting] = {
+            "runs": n,
+            "success_rate": sum(r["success"] for r in rs) / n,
+            "fallback_rate": sum(r["fallback_events"] > 0 for r in rs) / n,
+            "fallback_time_fraction": sum(r["fallback_steps"] for r in rs)
+            / max(1, sum(r["control_steps"] for r in rs)),
+            "failures": [r["seed"] for r in rs if not r["success"]],
+            "final_error_m_p50": _q([r["final_position_error_m"] for r in rs], 50),
+            "final_error_m_p95": _q([r["final_position_error_m"] for r in rs], 95),
+            "final_error_m_max": _q([r["final_position_error_m"] for r in rs], 100),
+            "tracking_rms_m_p50": _q([r["tracking_rms_m"] for r in rs], 50),
+            "tracking_rms_m_p95": _q([r["tracking_rms_m"] for r in rs], 95),
+            "charge_mah_p50": _q([r["charge_used_mah"] for r in rs], 50),
+            "charge_mah_p95": _q([r["charge_used_mah"] for r in rs], 95),
+            "solve_ms_p50": _q([r["solve_ms_median"] for r in rs], 50),
+            "solve_ms_p99_max": _q([r["solve_ms_p99"] for r in rs], 100),
+            "deadline_misses": int(sum(r["deadline_misses"] for r in rs)),
+        }
+    return out
