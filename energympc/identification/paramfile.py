@@ -49,4 +49,4 @@ def write_params(params: Params, target: str | Path, what: str) -> Path:
         f"# energympc parameter file, updated by {what} on {stamp}.\n"
         "# Units SI unless the key says otherwise (see energympc/data/tvc2.yaml for comments).\n"
     )
-    return write_text(target, head + yaml.safe_dump(params.to_dict(), sort_keys=False))
+    return write_text(target, head + yaml.safe_dump(params.to_dict(), sort_keys=False, width=200))
