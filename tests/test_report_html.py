@@ -1,0 +1,96 @@
+"""HTML run report: self-contained, valid data, and (in headless Chromium) the slider works."""
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from energympc import quaternion as quat
+from energympc.faults import FailingSolver
+from energympc.parameters import load_params
+from energympc.pid import CascadedPID
+from energympc.reference import SetPoint
+from energympc.report_html import render, report_data, write_report
+from energympc.simulation import initial_state, simulate
+from energympc.supervisor import Supervisor
+
+P = load_params()
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Planner:
+    """Test double with the NMPC's info fields: a plan from the state onto the reference."""
+
+    name = "planner"
+
+    def __init__(self):
+        self.pid = CascadedPID(P, delay_s=0.0)
+
+    def reset(self, x0, t0=0.0):
+        self.pid.reset(x0, t0)
+
+    def step(self, t, x, ref):
+        u, _ = self.pid.step(t, x, ref)
+        tt = t + 0.08 * np.arange(26)
+        a = np.exp(-(tt - t) / 0.3)[:, None]
+        plan = np.zeros((26, 14))
+        plan[:, :13] = a * x[:13] + (1 - a) * ref.states(tt)
+        return u, {"status": "ok", "solve_ms": 0.5, "predicted_x": plan, "predicted_t": tt}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    sup = Supervisor(FailingSolver(Planner(), t_start_s=0.6, t_end_s=0.9), CascadedPID(P), P)
+    x0 = initial_state(P, (0, 0, -1), quat.from_euler(0, np.radians(-30), 0))
+    res = simulate(sup, SetPoint((0.5, 0.3, -1.3)), 2.0, P, x0=x0)
+    path = tmp_path_factory.mktemp("report") / "report.html"
+    write_report(path, res, events=sup.events(2.0), notes=sup.notes(),
+                 metrics=res.metrics, meta={"case": "test"}, deadline_ms=16.0)  # fmt: skip
+    return res, sup, path
+
+
+def test_report_is_self_contained_and_carries_every_prediction(run):
+    res, sup, path = run
+    text = path.read_text()
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", text)  # no CDN, no network
+    blob = re.search(r'<script id="data" type="application/json">(.*?)</script>', text, re.S)
+    data = json.loads(blob.group(1).replace("<\\/", "</"))
+    assert len(data["predictions"]) == len(res.controls) == 100
+    k = 40
+    assert np.allclose(data["predictions"][k]["p"], np.asarray(res.steps[k]["predicted_x"])[:, 6:9],
+                       atol=1e-4)  # fmt: skip
+    assert data["events"][0]["mode"] == "fallback" and data["events"][0]["duration_s"] > 0
+    assert set(data["controls"]["mode"]) == {"nmpc", "fallback"}
+
+
+def test_non_finite_values_become_null():
+    import pandas as pd
+
+    df = pd.DataFrame({c: [0.0, np.nan] for c in ("t_s", "pn_m", "pe_m", "pd_m", "qw", "qx",
+                                                    "qy", "qz")})  # fmt: skip
+    df["t_s"], df["qw"] = [0.0, 0.005], [1.0, 1.0]
+    ctl = pd.DataFrame({"t_s": [0.0], "solve_ms": [np.inf], "mode": ["nmpc"]})
+    data = report_data(df, ctl, [{}])
+    assert data["plant"]["pn_m"] == [0.0, None] and data["controls"]["solve_ms"] == [None]
+    render(data)  # strict JSON (allow_nan=False): raises on any NaN left
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None,
+                    reason="chromium not installed (apt-get install -y chromium)")  # fmt: skip
+def test_slider_works_in_headless_chromium(run, tmp_path):
+    res, _, path = run
+    script = ROOT / "scripts" / "check_report_chromium.sh"
+    outs = {}
+    for step in (10, 35):
+        out = subprocess.run(["bash", str(script), str(path), str(step)], capture_output=True,
+                             text=True, timeout=180)  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        outs[step] = out.stdout
+        t = res.controls["t_s"].iloc[step]
+        assert f"t = {t:.3f} s" in out.stdout
+        assert "prediction drawn in the top view: 26 points" in out.stdout
+    assert "mode nmpc" in outs[10] and "mode fallback" in outs[35]
