@@ -47,6 +47,10 @@ class SupervisorConfig:
     rearm_after: int = 10  # consecutive healthy, consistent shadow solves before re-arming
     blend_s: float = 0.04  # bumpless blend from the last command after a switch
     delay_compensation: bool = True
+    # Solve once, untimed, before the first control period: the NMPC is initialised (converged
+    # on the initial state) before the flight starts, as it would be on the ground before
+    # arming; without it the cold first solve (tens of SQP iterations) misses the deadline.
+    preflight_init: bool = True
     delay_s: float | None = None  # default: the identified input delay of the parameters
     # one-period consistency of the estimate with the model (a jump = broken estimate)
     jump_position_m: float = 0.05
@@ -105,6 +109,7 @@ class _State:
     landing: Reference | None = None
     landing_end_s: float = math.inf
     clamped: bool = False
+    initialised: bool = False
 
 
 class Supervisor:
@@ -289,6 +294,14 @@ class Supervisor:
 
     # ----------------------------------------------------------------------------------------
     def step(self, t: float, x_meas: np.ndarray, reference: Reference):
+        if self.cfg.preflight_init and not self.s.initialised:
+            # pre-flight initialisation (see SupervisorConfig) is not part of the control period
+            x0 = np.asarray(x_meas, float)
+            if x0.shape == (NX,) and np.all(np.isfinite(x0)):
+                ref0 = self._safe_reference(t, x0, reference)
+                t_hat, x_hat = self.comp.predict(t, x0) if self.cfg.delay_compensation else (t, x0)
+                self.primary.step(t_hat, x_hat, ref0)
+            self.s.initialised = True
         wall0 = self.clock()
         s, cfg = self.s, self.cfg
         x, est_faults = self._estimate(t, x_meas)

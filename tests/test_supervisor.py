@@ -67,9 +67,12 @@ class ScriptedNMPC:
 
 
 def supervised(script=None, cfg=None, params=P, **kw):
+    # step k of the script = control step k (no untimed pre-flight solve shifting the count)
+    cfg = cfg or SupervisorConfig(preflight_init=False)
+    cfg.preflight_init = False
     clock = Clock()
     nmpc = ScriptedNMPC(clock, script=script, **kw)
-    sup = Supervisor(nmpc, CascadedPID(params), params, C, cfg or SupervisorConfig(), clock=clock)
+    sup = Supervisor(nmpc, CascadedPID(params), params, C, cfg, clock=clock)
     return sup, nmpc
 
 
@@ -169,3 +172,20 @@ def test_pid_alone_holds_hover_at_trim():
     res = simulate(pid, HOVER, 1.0, P)
     assert res.metrics["max_position_error_m"] < 1e-3
     assert res.df[["dR", "dP", "dF", "dFdiff"]].iloc[-1].to_numpy() == pytest.approx(u, abs=1e-3)
+
+
+def test_preflight_initialisation_is_one_untimed_solve_before_the_first_period():
+    clock = Clock()
+    # the first call (cold) is slow; with pre-flight initialisation it is not a control period
+    nmpc = ScriptedNMPC(clock, script={0: {"solve_ms": 120.0}})
+    sup = Supervisor(nmpc, CascadedPID(P), P, C, SupervisorConfig(), clock=clock)
+    res = simulate(sup, HOVER, 0.2, P)
+    assert modes(res) == [NMPC] * 10 and sup.deadline_misses == 0
+    assert [k for k, _ in nmpc.calls[:2]] == [0, 1] and nmpc.calls[0][1] == nmpc.calls[1][1]
+    # without it, the same cold solve is a deadline miss handled by the PID
+    clock2 = Clock()
+    nmpc2 = ScriptedNMPC(clock2, script={0: {"solve_ms": 120.0}})
+    cfg = SupervisorConfig(preflight_init=False)
+    sup2 = Supervisor(nmpc2, CascadedPID(P), P, C, cfg, clock=clock2)
+    res2 = simulate(sup2, HOVER, 0.2, P)
+    assert modes(res2)[0] == FALLBACK and sup2.deadline_misses == 1
