@@ -5,7 +5,8 @@ A model-inversion cascade built on the actuator maps of :mod:`energympc.model`:
 
 1. Delay compensation: the measured state is predicted ``delay_s`` ahead (28 ms identified,
    report 2.2.7) with the model's RK4 step and the commands already sent but not yet applied, so
-   the loops act on the state the command will meet.
+   the loops act on the state the command will meet; the integrators' estimate of the unmodelled
+   acceleration (wind, model mismatch) is taken out of the prediction.
 2. Position P -> velocity PI (+ reference velocity and acceleration feed-forward):
    ``v_sp = v_ref + Kp (p_ref - p)`` (speed-limited), ``a_des = a_ref + Kv (v_sp - v) + I_v``.
    Equivalent to a PID on position with zero steady-state error under constant wind or a mass
@@ -186,6 +187,7 @@ class CascadedPID:
             di = (along_pid - T_prev * aux["cxcy"]) / (self.mass * b3[2])
             lim = self.gains.i_max_z_mps2
             self._s.i_v[2] = float(np.clip(di, -lim, lim))
+        xp = self._predict(t, np.asarray(x, float))  # the prediction depends on i_v
         u_new, _ = self._compute(t, xp, reference, dt=0.0)
         self._s.bump = u_prev - u_new
         self._s.t_bump = t
@@ -247,6 +249,13 @@ class CascadedPID:
                 break
             u_now = u
         xs[IQ] /= np.linalg.norm(xs[IQ])
+        # The nominal model misses what the integrators compensate (wind drag, a mass or thrust
+        # error): in steady state it would predict the acceleration i_v that reality cancels.
+        # Remove it, or the prediction is biased and stalls the integrators it relies on.
+        h = self.delay_s
+        xs[IV] -= self._s.i_v * h
+        xs[6:9] -= 0.5 * self._s.i_v * h * h
+        xs[IW] -= self._s.i_w * h
         return xs
 
     def _compute(self, t, x, reference: Reference, dt: float, integrate: bool = False):
