@@ -66,13 +66,13 @@ def add_arguments(p) -> None:
         "--track-scale",
         type=positive_float,
         metavar="S",
-        help="s_t (default 1: tracking cost units)",
+        help="s_t (default: tracking cost of the first OCP, tracking-only)",
     )
     g.add_argument(
         "--energy-scale",
         type=positive_float,
         metavar="S",
-        help="s_e (default: what hovering draws over the horizon, in --measure)",
+        help="s_e (default: energy over the horizon of that first OCP)",
     )
     g.add_argument(
         "--battery-reserve",
@@ -216,13 +216,42 @@ def read_reference_csv(path: str):
     return ref, float(vals["t"][-1])
 
 
-def _default_energy_scale(params, measure: str, horizon_s: float) -> float:
-    """What hovering draws over one horizon, in the OCP's energy measure."""
-    from ..energy import hover_use
+def normalised_tuning(nmpc, params, reference, x0, w: float, measure: str) -> dict:
+    """Weighted-sum tuning with the scales of the manoeuvre's first OCP (issue 5): solve it once
+    tracking-only (converged cold start) and take its tracking cost J_track,0 and its energy
+    over the horizon J_energy,0, so that J = (1-w) J_track/J_track,0 + w J_energy/J_energy,0."""
+    import numpy as np
 
-    use = hover_use(params, horizon_s)
-    key = {"charge": "charge_mah", "soc": "soc_used_pct", "energy": "energy_wh"}[measure]
-    return float(use[key])
+    from ..model import ISOC
+    from ..nmpc import stage_cost_numeric
+
+    key = {"charge": "charge_mah", "soc": "soc_pct", "energy": "energy_wh"}[measure]
+    nmpc.update_tuning(
+        w_track=1.0, w_energy=0.0, track_scale=1.0, energy_scale=1.0, energy_measure=key
+    )
+    nmpc.reset(x0, 0.0)
+    _, info = nmpc.step(0.0, np.asarray(x0, float), reference)
+    nmpc.reset(x0, 0.0)
+    X, U, T = info["predicted_x"], info["predicted_u"], info["predicted_t"]
+    cfg = nmpc.cfg
+    l, lnc = stage_cost_numeric(X[:-1], U, reference.states(T[:-1]), cfg)
+    _, lnc_n = stage_cost_numeric(X[-1:], U[-1:], reference.states(T[-1:]), cfg)
+    j_track = float(np.sum(np.diff(T) * l) + cfg.mayer_factor * lnc_n[0])
+    soc_drop = float(X[0, ISOC] - X[-1, ISOC])
+    b = params.battery
+    charge_mah = soc_drop / 100.0 * b["capacity_ah"] * 1000.0
+    j_energy = {
+        "soc": soc_drop,
+        "charge": charge_mah,
+        "energy": charge_mah * b["cells"] * b["nominal_cell_voltage_v"] / 1000.0,
+    }[measure]
+    return {
+        "w_track": 1.0 - w,
+        "w_energy": w,
+        "energy_measure": key,
+        "track_scale": max(j_track, 1e-3),
+        "energy_scale": max(j_energy, 1e-6),
+    }
 
 
 def run(args) -> int:
@@ -285,22 +314,20 @@ def run(args) -> int:
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"--out: '{out_dir}' exists and is not a directory")
 
-    horizon = constraints.nmpc["horizon_s"]
-    measure_key = {"charge": "charge_mah", "soc": "soc_pct", "energy": "energy_wh"}[args.measure]
-    tuning = {
-        "w_track": 1.0 - args.w_energy,
-        "w_energy": args.w_energy,
-        "energy_measure": measure_key,
-        "track_scale": args.track_scale or 1.0,
-        "energy_scale": args.energy_scale or _default_energy_scale(params, args.measure, horizon),
-    }
+    extra = {}
     if args.eps is not None:
-        tuning["energy_eps"] = args.eps
+        extra["energy_eps"] = args.eps
     if args.battery_reserve is not None:
-        tuning["soc_reserve_pct"] = args.battery_reserve
+        extra["soc_reserve_pct"] = args.battery_reserve
 
     # ---- build and fly ---------------------------------------------------------------------
-    nmpc = build_nmpc(params, constraints, solver=args.solver, mode=args.mode, **tuning)
+    nmpc = build_nmpc(params, constraints, solver=args.solver, mode=args.mode, **extra)
+    tuning = normalised_tuning(nmpc, params, reference, x0, args.w_energy, args.measure)
+    if args.track_scale:
+        tuning["track_scale"] = args.track_scale
+    if args.energy_scale:
+        tuning["energy_scale"] = args.energy_scale
+    nmpc.update_tuning(**tuning)
     primary = faults.wrap_controller(nmpc, inject)
     cfg = SupervisorConfig(
         rearm_after=args.rearm_after,

@@ -56,14 +56,16 @@ def _controller(task: dict, params, constraints):
     key = (task["setting"], task.get("solver", "embedded"), task.get("mode", "rti"),
            bool(task.get("supervisor", True)), float(task.get("w_energy", 0.0)))  # fmt: skip
     if key not in _CACHE:
-        from ..commands.run import _default_energy_scale
+        from ..commands.run import normalised_tuning
+        from ..manoeuvres import get_manoeuvre
 
-        w = float(task.get("w_energy", 0.0))
-        tuning = {"w_track": 1.0 - w, "w_energy": w, "energy_measure": "charge_mah",
-                  "energy_scale": _default_energy_scale(params, "charge",
-                                                        constraints.nmpc["horizon_s"])}  # fmt: skip
+        man = get_manoeuvre(task["manoeuvre"], task.get("manoeuvres_file"))
         nmpc = build_nmpc(params, constraints, solver=task.get("solver", "embedded"),
-                          mode=task.get("mode", "rti"), **tuning)  # fmt: skip
+                          mode=task.get("mode", "rti"))  # fmt: skip
+        # scales of the nominal manoeuvre's first OCP: the same for every draw of the study
+        w = float(task.get("w_energy", 0.0))
+        tuning = normalised_tuning(nmpc, params, man.reference(), man.x0(params), w, "charge")
+        nmpc.update_tuning(**tuning)
         if task.get("supervisor", True):
             ctrl = build_supervised(params, constraints, nmpc, config=SupervisorConfig())
         else:
