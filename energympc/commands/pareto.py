@@ -1,0 +1,177 @@
+"""Pareto study of tracking error vs battery use per manoeuvre, on the energy-aware embedded NMPC.
+
+For each manoeuvre: a tracking-only and an energy-heavy anchor run give the utopia/nadir scales,
+then ``--points`` closed-loop runs sweep the energy weight (``--method weights``) or an energy cap
+over the horizon (``--method epsilon``). Writes, under ``--out``, ``<id>_runs.csv`` (one row per
+run), ``<id>_front.png``, ``<id>_summary.md`` and ``summary.json``; the runs themselves are stored
+as they finish under ``<out>/<study-id>/`` so that an interrupted study resumes where it stopped.
+A sweep file (``--sweep studies/relocate.yaml``) holds the same settings; flags override it.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+from ..errors import InputError
+from ._common import positive_int, print_json
+
+HELP = "Pareto front of tracking error vs battery use per manoeuvre (energy-aware NMPC)"
+SWEEP_KEYS = {"manoeuvres", "method", "points", "measure", "weights", "w_heavy", "nmpc",
+              "mode", "study_id", "description"}  # fmt: skip
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--manoeuvre", action="append", metavar="ID",
+                   help="manoeuvre id (repeat for several)")  # fmt: skip
+    p.add_argument("--sweep", metavar="FILE", help="sweep definition YAML (see studies/*.yaml)")
+    p.add_argument("--method", choices=("weights", "epsilon"), default=None,
+                   help="weighted sum (default) or epsilon-constraint")  # fmt: skip
+    p.add_argument("--points", type=positive_int, default=None, help="runs per front (15)")
+    p.add_argument("--measure", choices=("charge", "soc", "energy"), default=None,
+                   help="battery measure in the OCP and the front (charge)")  # fmt: skip
+    p.add_argument("--mode", choices=("rti", "converged"), default=None,
+                   help="embedded solver mode (rti)")  # fmt: skip
+    p.add_argument("--executor", default="local",
+                   help="serial | local (default) | dask-local | dask://HOST:PORT")  # fmt: skip
+    p.add_argument("--workers", type=positive_int, default=None, help="workers (= cores)")
+    p.add_argument("--study-id", default=None, help="id of the resumable study (default: derived)")
+    p.add_argument("--out", default="energympc-pareto", metavar="DIR", help="output folder")
+    p.add_argument("--manoeuvres", metavar="FILE", help="manoeuvre library YAML")
+    p.add_argument("--params", metavar="FILE", help="vehicle parameters YAML")
+    p.add_argument("--no-bound", action="store_true", help="skip the convex lower bound")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def load_sweep(path: str) -> dict:
+    from ..parameters import read_yaml
+
+    data = read_yaml(path)
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a mapping of sweep settings")
+    for k in data:
+        if k not in SWEEP_KEYS:
+            raise InputError(f"{path}: unknown key '{k}'; expected one of {sorted(SWEEP_KEYS)}")
+    m = data.get("manoeuvres")
+    if m is not None and (not isinstance(m, list) or not all(isinstance(x, str) for x in m)):
+        raise InputError(f"{path}: key 'manoeuvres': expected a list of manoeuvre ids")
+    return data
+
+
+def build_specs(args):
+    from ..studies.pareto import StudySpec
+    from ..studies.store import check_study_id
+
+    src = args.sweep or "pareto"
+    sw = load_sweep(args.sweep) if args.sweep else {}
+    ids = args.manoeuvre or sw.get("manoeuvres")
+    if not ids:
+        raise InputError("pareto: give --manoeuvre ID (or a --sweep file with 'manoeuvres')")
+    pick = lambda flag, key, default: flag if flag is not None else sw.get(key, default)  # noqa: E731
+    specs = []
+    for mid in ids:
+        spec = StudySpec(
+            manoeuvre=mid, method=pick(args.method, "method", "weights"),
+            points=pick(args.points, "points", 15), measure=pick(args.measure, "measure", "charge"),
+            weights=None if args.points is not None else sw.get("weights"),
+            w_heavy=sw.get("w_heavy", 0.98), nmpc=sw.get("nmpc") or {},
+            mode=pick(args.mode, "mode", "rti"), manoeuvres_file=args.manoeuvres,
+            params_file=args.params,
+        )  # fmt: skip
+        specs.append(spec.validate(src))
+    study_id = args.study_id or sw.get("study_id")
+    if study_id is not None:
+        check_study_id(study_id)
+    return specs, study_id
+
+
+def run(args) -> int:
+    from ..studies.executors import parse_executor
+    from ..studies.pareto import _manoeuvre, json_points, run_study, solver_name
+    from ..studies.report import write_outputs
+
+    specs, study_id = build_specs(args)
+    parse_executor(args.executor)
+    for s in specs:  # every input checked before anything is written
+        _manoeuvre(s.manoeuvre, s.manoeuvres_file)
+    from ..parameters import load_params
+
+    params = load_params(args.params)
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    results = []
+    for spec in specs:
+        sid = None if study_id is None else (study_id if len(specs) == 1 else
+                                              f"{study_id}-{spec.manoeuvre}")  # fmt: skip
+        df, summary = run_study(spec, executor=args.executor, workers=args.workers, out=out,
+                                study_id=sid, progress=not args.no_progress)  # fmt: skip
+        summary["solver"] = solver_name(spec)
+        if not args.no_bound:
+            summary.update(bound_comparison(spec, df, params))
+        files = write_outputs(out, df, summary, summary["measure"])
+        summary["files"] = files
+        summary["points"] = json_points(df)
+        results.append(summary)
+    wall = time.perf_counter() - t0
+    from ..io.atomic import write_json
+
+    write_json(out / "summary.json", {"studies": results, "wall_s": wall})
+    if args.json:
+        print_json(results[0] if len(results) == 1 else {"studies": results, "wall_s": wall})
+        return 0
+    for s in results:
+        print_summary(s)
+    print(f"outputs in {out}/ ({wall:.1f} s)", file=sys.stderr)
+    return 0
+
+
+def bound_comparison(spec, df, params) -> dict:
+    """The convex lower bound of the manoeuvre and the tracking-only / knee runs' ratios to it."""
+    from ..studies.bound import problem_for_manoeuvre, solve_bound
+    from ..studies.pareto import _manoeuvre
+
+    man = _manoeuvre(spec.manoeuvre, spec.manoeuvres_file)
+    b = solve_bound(problem_for_manoeuvre(man, params), params)
+    ok = df["reached"].astype(bool) & ~df["ground_contact"].astype(bool)
+    keys = ("charge_mah", "energy_wh", "soc_used_pct", "charge_mah_above_hover",
+            "energy_wh_above_hover")  # fmt: skip
+    out = {"bound": {k: b[k] for k in keys}}
+    if ok.any():
+        use = df.loc[ok, "charge_mah"]
+        out["ratio_to_bound"] = float(use.iloc[0] / b["charge_mah"])
+        out["min_ratio_to_bound"] = float(use.min() / b["charge_mah"])
+        out["bound_below_all_reached_runs"] = bool((use > b["charge_mah"]).all())
+        above = df.loc[ok, "charge_mah_above_hover"]
+        hb = b["charge_mah_above_hover"]
+        # Above hover the bound is ~0 or below (Jensen): the ratio is then not finite and the
+        # absolute gap is the informative number.
+        out["ratio_to_bound_above_hover"] = float(above.iloc[0] / hb) if hb > 0 else None
+        out["gap_above_hover_mah"] = float(above.min() - max(hb, 0.0))
+    return out
+
+
+def _f(v, fmt):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+
+def print_summary(s: dict) -> None:
+    key = s["measure"]
+    t = s["tracking_only"]
+    print(f"{s['manoeuvre']}: {s['n_points']} runs ({s['method']}), {s['n_reached']} reached, "
+          f"{s['n_pareto']} non-dominated, solver {s['solver']}, {s['wall_s']:.1f} s")  # fmt: skip
+    print(f"  tracking-only: {t[key]:.3f} {key} ({t[key + '_above_hover']:+.3f} above hover), "
+          f"RMS {t['tracking_rms_m']:.3f} m")  # fmt: skip
+    if s.get("knee"):
+        k = s["knee"]
+        print(f"  knee: w={k['weight']:.3f}: {k[key]:.3f} ({k[key + '_above_hover']:+.3f} above "
+              f"hover), RMS {k['tracking_rms_m']:.3f} m")  # fmt: skip
+    print(f"  saved at <=5% / <=10% more tracking error: "
+          f"{s['saving_pct_at_5pct_tracking']:.2f}% / {s['saving_pct_at_10pct_tracking']:.2f}% "
+          f"of total; {_f(s['saving_pct_above_hover_at_5pct_tracking'], '.1f')}% / "
+          f"{_f(s['saving_pct_above_hover_at_10pct_tracking'], '.1f')}% above hover")  # fmt: skip
+    if s.get("bound"):
+        print(f"  lower bound {s['bound']['charge_mah']:.3f} mAh; tracking-only / bound = "
+              f"{_f(s.get('ratio_to_bound'), '.3f')}")  # fmt: skip

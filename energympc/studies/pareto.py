@@ -1,0 +1,501 @@
+"""Pareto studies: tracking error vs battery use per manoeuvre, on the embedded NMPC (issue 5).
+
+For one manoeuvre, a study
+
+1. runs two *anchors* in closed loop: tracking-only (w = 0) and energy-heavy (w = ``w_heavy``);
+   their OCP costs over the horizon give the utopia/nadir scales of the normalised weighted sum
+   ``J = (1 - w) J_track / track_scale + w J_energy / energy_scale`` (runtime parameters of the
+   same compiled solver: nothing is rebuilt per point);
+2. sweeps ``points`` weights (method ``weights``) or energy caps ``eps`` on the horizon
+   (method ``epsilon``: minimise tracking s.t. energy over the horizon <= eps), each a closed-loop
+   run of the manoeuvre on the simulator, through :func:`~energympc.studies.executors.run_tasks`
+   (resumable, any executor);
+3. keeps the runs that reach the target, filters the non-dominated ones (tracking RMS vs battery
+   use), finds the knee, the hypervolume and the headline savings vs the tracking-only run.
+
+Battery use is reported in total and *above hover* (total minus the hover trim's draw over the
+same time): hovering costs ~17 A whatever the controller does, so the total hides the part a
+controller can change (see :mod:`energympc.energy`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..energy import MEASURES, run_use
+from ..errors import InputError
+from . import front
+
+NMPC_MEASURE = {"charge": "charge_mah", "soc": "soc_pct", "energy": "energy_wh"}
+METHODS = ("weights", "epsilon")
+CONTROLLERS = ("nmpc", "pid")
+
+
+@dataclass
+class StudySpec:
+    """What a Pareto study runs (everything that changes its numbers; the store checks it)."""
+
+    manoeuvre: str
+    method: str = "weights"
+    points: int = 15
+    measure: str = "charge"
+    weights: tuple | None = None  # explicit sweep in [0, 1); default: :func:`default_weights`
+    w_heavy: float = 0.98  # weight of the energy-heavy anchor
+    controller: str = "nmpc"
+    solver: str = "embedded"
+    mode: str = "rti"
+    nmpc: dict = field(default_factory=dict)  # NMPCConfig overrides
+    manoeuvres_file: str | None = None
+    params_file: str | None = None
+    seed: int = 0
+
+    def validate(self, source: str = "pareto") -> StudySpec:
+        if self.method not in METHODS:
+            raise InputError(
+                f"{source}: key 'method': expected one of {METHODS}, got {self.method!r}"
+            )
+        if self.measure not in MEASURES:
+            raise InputError(
+                f"{source}: key 'measure': expected one of {tuple(MEASURES)}, got {self.measure!r}"
+            )
+        if not isinstance(self.points, int) or isinstance(self.points, bool) or self.points < 3:
+            raise InputError(
+                f"{source}: key 'points': expected an integer >= 3, got {self.points!r}"
+            )
+        if self.controller not in CONTROLLERS:
+            raise InputError(f"{source}: key 'controller': expected one of {CONTROLLERS}")
+        if not (isinstance(self.w_heavy, int | float) and 0 < self.w_heavy < 1):
+            raise InputError(f"{source}: key 'w_heavy': expected a number in (0, 1)")
+        if self.weights is not None:
+            w = np.asarray(self.weights, dtype=float) if _numeric(self.weights) else None
+            if w is None or w.ndim != 1 or w.size < 3 or np.any(~np.isfinite(w)):
+                raise InputError(
+                    f"{source}: key 'weights': expected a list of >= 3 numbers in [0, 1)"
+                )
+            if np.any(w < 0) or np.any(w >= 1) or np.any(np.diff(w) <= 0) or w[0] != 0:
+                raise InputError(
+                    f"{source}: key 'weights': expected increasing numbers in [0, 1) starting at 0"
+                )
+            self.weights = tuple(float(x) for x in w)
+            self.points = len(self.weights)
+        if not isinstance(self.nmpc, dict):
+            raise InputError(f"{source}: key 'nmpc': expected a mapping of NMPCConfig overrides")
+        return self
+
+    def sweep(self) -> np.ndarray:
+        return np.asarray(self.weights) if self.weights else default_weights(self.points)
+
+    def definition(self) -> dict:
+        d = asdict(self)
+        d["sweep"] = [float(x) for x in self.sweep()]
+        return d
+
+
+def _numeric(x) -> bool:
+    try:
+        np.asarray(x, dtype=float)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+def default_weights(n: int) -> np.ndarray:
+    """Weights 0 = w_0 < ... < w_{n-1} = 0.95, evenly spaced: with utopia/nadir scales the
+    normalised terms are of one size, so even steps in w sample the front evenly."""
+    return np.linspace(0.0, 0.95, n)
+
+
+# --------------------------------------------------------------------------------------------
+# One closed-loop run (top-level so that process pools and dask can pickle it)
+@lru_cache(maxsize=4)
+def _params(path: str | None):
+    from ..parameters import load_params
+
+    return load_params(path)
+
+
+@lru_cache(maxsize=8)
+def _manoeuvre(mid: str, path: str | None):
+    from ..manoeuvres import get_manoeuvre
+
+    return get_manoeuvre(mid, path)
+
+
+_CONTROLLERS: dict[str, object] = {}
+
+
+def _controller(task: dict, params):
+    """One controller per worker process and structure, reused across points: only the runtime
+    tuning changes between runs (the compiled solver is loaded once, never rebuilt)."""
+    key = json.dumps(
+        [task["controller"], task.get("solver"), task.get("mode"), task.get("nmpc", {}),
+         task.get("params_file")], sort_keys=True, default=str,
+    )  # fmt: skip
+    ctrl = _CONTROLLERS.get(key)
+    if ctrl is None:
+        ctrl = build_controller(task, params)
+        _CONTROLLERS[key] = ctrl
+    return ctrl
+
+
+def build_controller(task: dict, params):
+    if task["controller"] == "pid":
+        from ..pid import CascadedPID
+
+        return CascadedPID(params)
+    from .. import nmpc
+
+    cfg = nmpc.NMPCConfig.from_constraints(**task.get("nmpc", {}))
+    return nmpc.NMPCController(cfg, params=params, solver=task.get("solver", "embedded"),
+                               mode=task.get("mode", "rti"))  # fmt: skip
+
+
+def solver_name(spec: StudySpec) -> str:
+    """Name of the study's solver (the string ``energympc bench`` reports for it)."""
+    ctrl = _controller(_base_task(spec), _params(spec.params_file))
+    return str(getattr(ctrl, "solver_name", getattr(ctrl, "name", spec.controller)))
+
+
+def energy_tuning(task: dict) -> dict:
+    """NMPCConfig changes of one point (runtime parameters of the compiled solver)."""
+    w = float(task.get("weight", 0.0))
+    eps = task.get("eps")
+    return {
+        "w_track": 1.0 - w,
+        "w_energy": w,
+        "energy_measure": NMPC_MEASURE[task["measure"]],
+        "track_scale": float(task.get("track_scale", 1.0)),
+        "energy_scale": float(task.get("energy_scale", 1.0)),
+        "energy_eps": math.inf if eps is None else float(eps),
+    }
+
+
+def _apply_tuning(ctrl, changes: dict):
+    if hasattr(ctrl, "update_tuning"):
+        ctrl.update_tuning(**changes)
+    elif hasattr(ctrl, "set_config"):
+        ctrl.set_config(ctrl.config.replace(**changes))
+    else:
+        raise InputError(f"controller {getattr(ctrl, 'name', ctrl)!r} has no runtime tuning")
+
+
+def run_point(task: dict) -> dict:
+    """Closed-loop run of one study point; a row of metrics (units in the names)."""
+    from ..simulation import simulate
+
+    params = _params(task.get("params_file"))
+    man = _manoeuvre(task["manoeuvre"], task.get("manoeuvres_file"))
+    ctrl = _controller(task, params)
+    if task["controller"] == "nmpc":
+        _apply_tuning(ctrl, energy_tuning(task))
+    ref = man.reference()
+    res = simulate(
+        ctrl, ref, man.duration_s, params, x0=man.x0(params), wind=man.wind_model(),
+        seed=int(task.get("seed", 0)), position_tolerance_m=man.tolerance_m,
+    )  # fmt: skip
+    m = res.metrics
+    use = run_use(m, params, man.duration_s)
+    speed = np.linalg.norm(res.df[["vn_mps", "ve_mps", "vd_mps"]].to_numpy(), axis=1)
+    reached = bool(m["finite"] and m["final_position_error_m"] <= man.tolerance_m)
+    row = {
+        "manoeuvre": task["manoeuvre"],
+        "kind": task.get("kind", "sweep"),
+        "weight": float(task.get("weight", 0.0)),
+        "eps": task.get("eps"),
+        **use,
+        "peak_current_a": m["peak_current_a"],
+        "tracking_rms_m": m["tracking_rms_m"],
+        "attitude_rms_deg": m["attitude_rms_deg"],
+        "final_position_error_m": m["final_position_error_m"],
+        "settling_time_s": m["settling_time_s"],
+        "max_tilt_deg": m["max_tilt_deg"],
+        "max_speed_mps": float(np.max(speed)),
+        "solve_ms_median": m["solve_ms_median"],
+        "solve_ms_p99": m["solve_ms_p99"],
+        "failures": m["controller_failures"],
+        "ground_contact": m["ground_contact"],
+        "reached": reached,
+    }
+    if task["controller"] == "nmpc":
+        from ..nmpc import closed_loop_cost
+
+        row["tracking_cost"] = closed_loop_cost(res.df, ref, ctrl.cfg)
+        row.update(horizon_costs(res.steps, ref, ctrl.cfg, task["measure"], params))
+    return row
+
+
+def horizon_costs(steps: list[dict], ref, cfg, measure: str, params) -> dict:
+    """Mean over the run's control steps of the plan's horizon tracking cost J_track (eq. 16,
+    unweighted) and battery use in ``measure``: the utopia/nadir values of the scales."""
+    from ..energy import horizon_energy
+    from ..nmpc import stage_cost_numeric
+
+    jt, je = [], []
+    for s in steps:
+        X, U, T = s.get("predicted_x"), s.get("predicted_u"), s.get("predicted_t")
+        if X is None or U is None or T is None or not s.get("ok", True):
+            continue
+        xr = ref.states(T)
+        l, lnc = stage_cost_numeric(X[:-1, :14], U, xr[:-1], cfg)
+        _, lnc_n = stage_cost_numeric(X[-1:, :14], U[-1:], xr[-1:], cfg)
+        jt.append(cfg.h * float(np.sum(l)) + cfg.mayer_factor * float(lnc_n[0]))
+        je.append(horizon_energy(X, U, cfg.h, measure, params))
+    return {
+        "ocp_track_mean": float(np.mean(jt)) if jt else None,
+        "ocp_energy_mean": float(np.mean(je)) if je else None,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# The study
+def _base_task(spec: StudySpec) -> dict:
+    return {
+        "manoeuvre": spec.manoeuvre, "measure": spec.measure, "controller": spec.controller,
+        "solver": spec.solver, "mode": spec.mode, "nmpc": dict(spec.nmpc), "seed": spec.seed,
+        "manoeuvres_file": spec.manoeuvres_file, "params_file": spec.params_file,
+    }  # fmt: skip
+
+
+def _positive(x, fallback):
+    return float(x) if x is not None and math.isfinite(x) and x > 0 else float(fallback)
+
+
+HEAVY_CANDIDATES = (0.5, 0.35, 0.25, 0.15)  # energy-heavy anchor tries, heaviest first
+
+
+def provisional_scales(track_row: dict, spec: StudySpec, params) -> dict:
+    """Scales for the energy-heavy anchor, from the tracking-only run alone: its horizon
+    tracking cost, and its horizon battery use *above hover* (the part that can change)."""
+    from ..energy import hover_use
+    from ..ocp import NMPCConfig
+
+    horizon_s = NMPCConfig.from_constraints(**spec.nmpc).horizon_s
+    hov = hover_use(params, horizon_s)[MEASURES[spec.measure]]
+    jt, je = track_row.get("ocp_track_mean"), track_row.get("ocp_energy_mean")
+    if jt is None or je is None:
+        return {"track_scale": 1.0, "energy_scale": 1.0}
+    return {"track_scale": _positive(jt, 1.0), "energy_scale": _positive(je - hov, 1e-3 * je)}
+
+
+def scales_from_anchors(track_row: dict, heavy_row: dict) -> dict:
+    """Utopia/nadir of the horizon costs: tracking-only gives (J_t utopia, J_e nadir), the
+    energy-heavy run (J_t nadir, J_e utopia); the scales are the nadir - utopia ranges."""
+    jt_u, je_n = track_row.get("ocp_track_mean"), track_row.get("ocp_energy_mean")
+    jt_n, je_u = heavy_row.get("ocp_track_mean"), heavy_row.get("ocp_energy_mean")
+    if None in (jt_u, je_n, jt_n, je_u):  # a controller without horizon costs (PID)
+        return {"track_scale": 1.0, "energy_scale": 1.0, "energy_utopia": None,
+                "energy_nadir": None}  # fmt: skip
+    return {
+        "track_scale": _positive(jt_n - jt_u, max(abs(jt_u), 1e-9)),
+        "energy_scale": _positive(je_n - je_u, max(abs(je_n) * 1e-3, 1e-12)),
+        "track_utopia": jt_u, "track_nadir": jt_n, "energy_utopia": je_u, "energy_nadir": je_n,
+    }  # fmt: skip
+
+
+def equivalent_weight(w: float, old: dict, new: dict) -> float:
+    """Weight giving, under scales ``new``, the same energy/tracking ratio as ``w`` under ``old``
+    (the OCP is then the same up to a constant factor)."""
+    rho = (w / old["energy_scale"]) / ((1.0 - w) / old["track_scale"])
+    r = rho * new["energy_scale"] / new["track_scale"]
+    return float(r / (1.0 + r))
+
+
+def _usable(row: dict) -> bool:
+    return bool(row.get("reached")) and not row.get("failures") and not row.get("ground_contact")
+
+
+def run_study(
+    spec: StudySpec,
+    *,
+    executor: str = "local",
+    workers: int | None = None,
+    out: str | Path | None = None,
+    study_id: str | None = None,
+    progress: bool = True,
+    on_result=None,
+) -> tuple[pd.DataFrame, dict]:
+    """Anchors, then the sweep; (one row per sweep run, summary). Resumable under ``out``.
+
+    1. ``p000``: tracking-only (w = 0), the baseline of the headline savings;
+    2. energy-heavy candidates (:data:`HEAVY_CANDIDATES` under provisional scales), run in
+       parallel: the heaviest that still reaches the target without a solver failure is the
+       energy-heavy anchor (heavier weights let the vehicle sag or drop);
+    3. scales = nadir - utopia of the anchors' horizon costs; the sweep spans the tracking-only
+       point to the energy-heavy anchor: ``points`` weights evenly spaced in the normalised
+       weight (or energy caps evenly spaced between the anchors' horizon use).
+    """
+    from .executors import parse_executor, run_tasks
+    from .store import ResultStore
+
+    spec.validate()
+    parse_executor(executor)
+    _manoeuvre(spec.manoeuvre, spec.manoeuvres_file)  # unknown id -> InputError, before writing
+    params = _params(spec.params_file)
+    t0 = time.perf_counter()
+    store = None
+    if out is not None:
+        sid = study_id or f"{spec.manoeuvre}-{spec.method}-{spec.measure}-{spec.points}"
+        store = ResultStore(out, sid, spec.definition())
+    base = _base_task(spec)
+    # Build (compile) the controller once here: forked pool workers inherit it, dask workers
+    # load the compiled library from the codegen cache instead of rebuilding it.
+    _controller(base, params)
+    common = dict(executor=executor, workers=workers, store=store, progress=progress,
+                  on_result=on_result)  # fmt: skip
+    (track,) = _ok(run_tasks(run_point, [{**base, "task_id": "p000", "kind": "sweep",
+                                          "weight": 0.0}], desc="anchor", **common))  # fmt: skip
+    prov = provisional_scales(track, spec, params)
+    if spec.controller == "nmpc":
+        cands = [{**base, "task_id": f"anchor-{i}", "kind": "anchor", "weight": w, **prov}
+                 for i, w in enumerate(HEAVY_CANDIDATES)]  # fmt: skip
+        # heaviest first, one batch per round of workers: stop at the first usable batch
+        from .executors import default_workers
+
+        batch = max(1, min(workers or default_workers(), len(cands)))
+        heavy = None
+        for k in range(0, len(cands), batch):
+            got = _ok(run_tasks(run_point, cands[k : k + batch], desc="anchors", **common))
+            usable = [r for r in got if _usable(r)]
+            if usable:
+                heavy = usable[0]
+                break
+        heavy = heavy or got[-1]
+    else:  # a controller without energy weights: anchors are meaningless, the study still runs
+        heavy = track
+    scales = scales_from_anchors(track, heavy)
+    scales["heavy_anchor_weight_provisional"] = heavy["weight"]
+    scales["heavy_anchor_reached"] = _usable(heavy)
+    w_end = equivalent_weight(heavy["weight"], prov, scales) if heavy is not track else 0.95
+    scales["heavy_anchor_weight"] = w_end
+    sweep = np.asarray(spec.weights) if spec.weights else np.linspace(0.0, w_end, spec.points)
+    tasks = []
+    for i, w in enumerate(sweep):
+        if i == 0:
+            continue  # p000 is the tracking-only anchor already run
+        t = {
+            **base,
+            "task_id": f"p{i:03d}",
+            "kind": "sweep",
+            "track_scale": scales["track_scale"],
+            "energy_scale": scales["energy_scale"],
+        }
+        if spec.method == "weights":
+            t["weight"] = float(w)
+        else:
+            t["weight"] = 0.0
+            t["eps"] = epsilon_value(i, len(sweep), scales)
+        tasks.append(t)  # fmt: skip
+    rows = [track] + _ok(run_tasks(run_point, tasks, desc=spec.manoeuvre, **common))
+    df = pd.DataFrame(rows)
+    summary = summarise_front(df, spec)
+    summary["scales"] = scales
+    summary["anchors"] = {"tracking_only": _brief(track), "energy_heavy": _brief(heavy)}
+    summary["wall_s"] = time.perf_counter() - t0
+    summary["study_id"] = store.study_id if store else None
+    return df, summary
+
+
+def epsilon_value(i: int, n: int, scales: dict) -> float | None:
+    """Energy cap of point ``i``: from no cap (i = 0) down to the energy-heavy anchor's horizon
+    use (the utopia) in equal steps of the utopia-nadir range."""
+    if i == 0:
+        return None
+    lo, hi = scales.get("energy_utopia"), scales.get("energy_nadir")
+    if lo is None or hi is None:
+        raise InputError("pareto: method 'epsilon' needs a controller that reports horizon costs")
+    return float(hi - (hi - lo) * i / (n - 1))
+
+
+def _ok(rows: list[dict]) -> list[dict]:
+    bad = [r for r in rows if "error" in r]
+    if bad:
+        raise RuntimeError(f"study run {bad[0]['task_id']} failed: {bad[0]['error']}")
+    return rows
+
+
+def _brief(row: dict) -> dict:
+    keys = ("weight", "charge_mah", "charge_mah_above_hover", "tracking_rms_m", "reached",
+            "failures", "ocp_track_mean", "ocp_energy_mean")  # fmt: skip
+    return {k: row.get(k) for k in keys}
+
+
+def summarise_front(df: pd.DataFrame, spec: StudySpec) -> dict:
+    """Front, knee, hypervolume, monotonicity and headline savings of a sweep (adds columns
+    ``pareto`` to ``df``)."""
+    key = MEASURES[spec.measure]
+    f1 = df["tracking_rms_m"].to_numpy(float)
+    f2 = df[key].to_numpy(float)
+    f2h = df[f"{key}_above_hover"].to_numpy(float)
+    valid = df["reached"].to_numpy(bool)
+    mask = front.non_dominated(f1, f2, valid)
+    df["pareto"] = mask
+    if spec.method == "weights":
+        base = int(np.argmin(df["weight"].to_numpy()))  # w = 0: the tracking-only controller
+    else:
+        base = int(np.nonzero(df["eps"].isna().to_numpy())[0][0])  # no energy cap
+    k = front.knee(f1, f2, mask)
+    s5, i5 = front.saving_at(f1, f2, valid, base, 0.05)
+    s10, i10 = front.saving_at(f1, f2, valid, base, 0.10)
+    h5, _ = front.saving_at(f1, f2h, valid, base, 0.05)
+    h10, _ = front.saving_at(f1, f2h, valid, base, 0.10)
+    order = df["weight"].to_numpy() if spec.method == "weights" else np.arange(len(df))
+    mono = front.monotone_violations(order, f1, f2)
+    return {
+        "manoeuvre": spec.manoeuvre,
+        "method": spec.method,
+        "measure": key,
+        "n_points": int(len(df)),
+        "n_reached": int(valid.sum()),
+        "n_pareto": int(mask.sum()),
+        "baseline_index": base,
+        "knee_index": k,
+        "knee": None if k is None else _point(df.iloc[k], key),
+        "tracking_only": _point(df.iloc[base], key),
+        "saving_pct_at_5pct_tracking": s5,
+        "saving_pct_at_10pct_tracking": s10,
+        "saving_pct_above_hover_at_5pct_tracking": h5,
+        "saving_pct_above_hover_at_10pct_tracking": h10,
+        "saving_point_5pct": None if i5 is None else _point(df.iloc[i5], key),
+        "saving_point_10pct": None if i10 is None else _point(df.iloc[i10], key),
+        "hypervolume": front.normalised_hypervolume(f1, f2h, mask, base),
+        "monotonicity": mono,
+        "hover_charge_mah": float(df["hover_charge_mah"].iloc[0]),
+    }
+
+
+def _point(r, key) -> dict:
+    return {
+        "weight": float(r["weight"]),
+        "eps": None if r.get("eps") is None or pd.isna(r.get("eps")) else float(r["eps"]),
+        key: float(r[key]),
+        f"{key}_above_hover": float(r[f"{key}_above_hover"]),
+        "tracking_rms_m": float(r["tracking_rms_m"]),
+    }
+
+
+def json_points(df: pd.DataFrame) -> list[dict]:
+    cols = ["weight", "eps", "charge_mah", "soc_used_pct", "energy_wh", "charge_mah_above_hover",
+            "energy_wh_above_hover", "peak_current_a", "tracking_rms_m", "attitude_rms_deg",
+            "settling_time_s", "max_tilt_deg", "solve_ms_median", "solve_ms_p99", "failures",
+            "reached", "pareto"]  # fmt: skip
+    out = []
+    for _, r in df.iterrows():
+        d = {}
+        for c in cols:
+            v = r.get(c)
+            if c in ("reached", "pareto"):
+                d[c] = bool(v)
+            elif c == "failures":
+                d[c] = int(v)
+            else:
+                d[c] = None if v is None or pd.isna(v) else float(v)
+        out.append(d)
+    return out
