@@ -9,7 +9,7 @@ rm -f identification/tvc2_identified.yaml
 OUT=${1:+--out "$1"}
 E=identification/experiments
 # gimbal (photos) last: like the report, keep the photo line over the force back-calculation
-python -m energympc.cli identify $E/thrust.yaml $E/diff_torque.yaml $E/vectoring.yaml \
+python -m energympc.cli identify $E/bias.yaml $E/thrust.yaml $E/diff_torque.yaml $E/vectoring.yaml \
     $E/gimbal_forces.yaml $E/gimbal.yaml $E/inertia.yaml $E/delay.yaml \
     --params identification/tvc2_identified.yaml $OUT
 python -m energympc.cli fit-current identification/bench/current_tyto.csv \

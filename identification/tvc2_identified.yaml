@@ -1,6 +1,6 @@
 # SYNTHETIC: fitted by identification/regenerate.sh to the synthetic twin's data in
 # identification/bench (not a measurement). The round trip of the shipped tvc2.yaml.
-# energympc parameter file, updated by energympc fit-current on 2026-12-13 01:12 UTC.
+# energympc parameter file, updated by energympc fit-current on 2026-12-13 01:17 UTC.
 # Units SI unless the key says otherwise (see energympc/data/tvc2.yaml for comments).
 mass_kg: 1.04
 inertia_kgm2:
@@ -38,12 +38,12 @@ vectoring:
     c0: -0.043243
 input_delay_s: 0.0287393
 sensor_bias:
-  fn_n: 0.5742
-  fe_n: -3.1334
-  fd_n: -3.3331
-  tx_nm: -0.0123
-  ty_nm: -0.057
-  tz_nm: 0.1219
+  fn_n: 0.5739
+  fe_n: -3.13464
+  fd_n: -3.33106
+  tx_nm: -0.012221
+  ty_nm: -0.056968
+  tz_nm: 0.121906
 aero:
   drag_area_m2: 0.02
   air_density_kgm3: 1.225

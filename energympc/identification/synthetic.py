@@ -354,6 +354,10 @@ def experiment_yamls() -> dict[str, str]:
     cmd = "columns: [t_s, dR, dP, dF, dFdiff]"
     nl = "no_load: {file: ../bench/no_load_ft.csv.gz, columns: [t_s, fn_n, fe_n, fd_n, tx_nm, ty_nm, tz_nm]}"  # noqa: E501
     return {
+        "bias": """kind: bias                 # report 2.2.1, Table 1 (sensor without the drone)
+recordings:
+  - {file: ../bench/no_load_ft.csv.gz, columns: [t_s, fn_n, fe_n, fd_n, tx_nm, ty_nm, tz_nm]}
+""",
         "thrust": f"""kind: thrust               # report 2.2.2, eq. 7
 recordings:
   - {{file: ../bench/thrust_cmd.csv.gz, {cmd}}}

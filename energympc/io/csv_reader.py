@@ -122,7 +122,7 @@ def find_column(df: pd.DataFrame, name: str, src, what: str = "column") -> str:
 def numeric_column(df: pd.DataFrame, col: str, src, *, allow_nan: bool = False) -> np.ndarray:
     """Column as float array; non-numeric or empty cells -> InputError naming column and row."""
     s = df[col]
-    if s.dtype == object:
+    if not pd.api.types.is_numeric_dtype(s):  # object or pandas' string dtype
         text = s.astype(str).str.strip()
         vals = pd.to_numeric(text, errors="coerce")
         bad = vals.isna() & ~text.str.lower().isin(["", "nan"])

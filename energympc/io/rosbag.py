@@ -74,22 +74,24 @@ def read_bag(path: str | Path, topics: dict, *, time: str = "header") -> dict[st
             data = []
             for conn, t_ns, raw in reader.messages(connections=conns):
                 msg = reader.deserialize(raw, conn.msgtype)
-                t = t_ns * 1e-9
+                t = int(t_ns)
                 if time == "header" and hasattr(msg, "header"):
                     st = msg.header.stamp
-                    t = st.sec + st.nanosec * 1e-9
-                data.append([t] + [_get(msg, f, p, topic) for f in fields.values()])
+                    t = int(st.sec) * 10**9 + int(st.nanosec)
+                # integer nanoseconds until t0 is subtracted: epoch seconds in float64 would
+                # keep only ~0.2 us, and jitter the 5 ms grid
+                data.append((t, [_get(msg, f, p, topic) for f in fields.values()]))
             if not data:
                 raise InputError(f"{p}: topic '{topic}' has no messages")
             rows[topic] = data
     finally:
         reader.close()
-    t0 = min(r[0][0] for r in rows.values())
+    t0 = min(min(r[0] for r in data) for data in rows.values())
     out = {}
     for topic, data in rows.items():
-        arr = np.array(data, dtype=float)
-        df = pd.DataFrame(arr[:, 1:], columns=list(topics[topic]))
-        df.insert(0, "t_s", arr[:, 0] - t0)
+        t = np.array([(r[0] - t0) for r in data], dtype=float) * 1e-9
+        df = pd.DataFrame(np.array([r[1] for r in data], dtype=float), columns=list(topics[topic]))
+        df.insert(0, "t_s", t)
         df.attrs["source"] = f"{p}:{topic}"
         out[topic] = df
     return out
