@@ -1,0 +1,160 @@
+"""The one model (report eq. 1-8, 12, 20): hover equilibrium, the sign conventions of 2.2.4, free
+fall, quaternion norm, SOC falling at I/Q, energy bookkeeping."""
+
+import numpy as np
+import pytest
+
+from energympc import quaternion as quat
+from energympc.model import (
+    ISOC,
+    NX,
+    PI,
+    get_model,
+    hover_trim,
+    param_vector,
+    servo_for_angles,
+    throttle_for_thrust,
+)
+from energympc.parameters import load_params
+from energympc.reference import SetPoint
+from energympc.simulation import initial_state, simulate
+
+P = load_params()
+PV = param_vector(P)
+M = get_model()
+W0 = np.zeros(3)
+
+
+def xdot(x, u, w=W0):
+    return np.asarray(M.f(x, u, PV, w)).ravel()
+
+
+def wrench(u):
+    F, Mb = M.wrench(u, PV)
+    return np.asarray(F).ravel(), np.asarray(Mb).ravel()
+
+
+class Constant:
+    """Open-loop controller: the same input at every step."""
+
+    name = "constant"
+
+    def __init__(self, u):
+        self.u = np.asarray(u, float)
+
+    def reset(self, x0, t0=0.0):
+        pass
+
+    def step(self, t, x, ref):
+        return self.u.copy(), {"status": "ok"}
+
+
+def test_hover_trim_is_an_equilibrium_at_the_reports_throttle():
+    # Independently of the model's inverse: the root of T(dF) = m g with eq. 7's coefficients.
+    c = P.data["thrust_n"]
+    roots = np.roots([c["c2"], c["c1"], c["c0"] + P.mass_kg * P.gravity_mps2])
+    dF_star = float(roots[(roots.real > 0) & (roots.real < 1)].real[0])
+    assert dF_star == pytest.approx(0.515, abs=1e-3)  # the report's value (issue 2)
+    u = hover_trim(PV)
+    assert u[2] == pytest.approx(dF_star, abs=1e-9)
+    x = initial_state(P, (0.0, 0.0, -1.0))
+    d = xdot(x, u)
+    np.testing.assert_allclose(d[:ISOC], 0.0, atol=1e-12)  # no motion at all
+    assert d[ISOC] < 0.0  # but hovering costs charge
+    # Zero gimbal angle and zero yaw torque: the servo offsets of eq. 12 and 8 are trimmed out.
+    F, Mb = wrench(u)
+    np.testing.assert_allclose(F, [0.0, 0.0, -P.mass_kg * P.gravity_mps2], atol=1e-9)
+    np.testing.assert_allclose(Mb, 0.0, atol=1e-12)
+
+
+def test_sign_conventions_of_the_thrust_vectoring_experiment():
+    """Report 2.2.4 at constant thrust dF = 0.5: raising dP raises F_N and T_y; raising dR lowers
+    F_E and raises T_x (body-frame force on the vehicle and moment about the CoM)."""
+    base = np.array([0.0, 0.0, 0.5, 0.0])
+    for d in (-0.5, 0.0, 0.5):
+        lo, hi = base.copy(), base.copy()
+        lo[1], hi[1] = d - 0.1, d + 0.1  # dP
+        (F_lo, M_lo), (F_hi, M_hi) = wrench(lo), wrench(hi)
+        assert F_hi[0] > F_lo[0] and M_hi[1] > M_lo[1]
+        lo, hi = base.copy(), base.copy()
+        lo[0], hi[0] = d - 0.1, d + 0.1  # dR
+        (F_lo, M_lo), (F_hi, M_hi) = wrench(lo), wrench(hi)
+        assert F_hi[1] < F_lo[1] and M_hi[0] > M_lo[0]
+    # ... and dP decreases theta_y, dR decreases theta_x (2.2.5): eq. 12 slope is negative.
+    assert servo_for_angles(0.0, -0.05, PV)[1] > servo_for_angles(0.0, 0.05, PV)[1]
+
+
+def test_thrust_polynomial_and_its_inverse():
+    for T in (0.5, 5.0, 10.2, 20.0):
+        dF = throttle_for_thrust(T, PV)
+        F, _ = wrench(np.array([*servo_for_angles(0.0, 0.0, PV), dF, 0.0]))
+        assert -F[2] == pytest.approx(T, rel=1e-9)
+
+
+def test_free_fall_at_g_with_zero_throttle():
+    x = initial_state(P, (0.0, 0.0, -10.0))
+    u = hover_trim(PV)
+    u[2] = 0.0  # motors idle; servos and differential thrust at their trim (no torque)
+    d = xdot(x, u)
+    # eq. 7 at dF = 0 leaves c0 = 1.3 mN of (negative) thrust: 1.3e-3 / 1.04 kg.
+    np.testing.assert_allclose(d[0:3], [0.0, 0.0, P.gravity_mps2], atol=2e-3)
+    np.testing.assert_allclose(d[3:6], 0.0, atol=1e-3)
+
+
+def test_drag_opposes_the_air_relative_velocity():
+    x = initial_state(P, (0.0, 0.0, -1.0))
+    u = hover_trim(PV)
+    wind = np.array([3.0, -4.0, 0.0])
+    a = xdot(x, u, wind)[0:3]
+    # The still vehicle is pushed along the wind, with the quadratic magnitude rho Cd A |w|^2/2.
+    mag = 0.5 * PV[PI["air_density_kgm3"]] * PV[PI["drag_area_m2"]] * 25.0 / P.mass_kg
+    np.testing.assert_allclose(a, wind / 5.0 * mag, rtol=1e-6, atol=1e-12)
+
+
+def test_quaternion_norm_kept_over_a_long_tumbling_run():
+    # Constant small gimbal offset and yaw torque: the vehicle tumbles while it falls from high.
+    u = hover_trim(PV) + np.array([0.05, -0.03, 0.0, 0.02])
+    x0 = initial_state(P, (0.0, 0.0, -500.0))
+    res = simulate(Constant(u), SetPoint((0.0, 0.0, -500.0)), 8.0, P, x0=x0, delay_s=0.0)
+    q = res.df[["qw", "qx", "qy", "qz"]].to_numpy()
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+    assert np.degrees(quat.tilt_rad(q)).max() > 90.0  # it really did rotate a lot
+    # The RK4 step alone (no renormalisation) also keeps it to high accuracy over one second.
+    x = x0.copy()
+    x[3:6] = [0.5, -0.3, 1.0]
+    for _ in range(200):
+        x = np.asarray(M.step(x, u, PV, W0, 0.005)).ravel()
+    assert abs(np.linalg.norm(x[9:13]) - 1.0) < 1e-8
+
+
+def test_soc_falls_at_exactly_i_over_q_and_bookkeeping_is_consistent():
+    u = np.array([*servo_for_angles(0.0, 0.0, PV), 0.6, 0.0])
+    T = 10.0
+    x0 = initial_state(P, (0.0, 0.0, -1000.0))  # climbs: no ground
+    res = simulate(Constant(u), SetPoint((0.0, 0.0, -1000.0)), T, P, x0=x0, delay_s=0.0, u0=u)
+    # Current from the battery polynomial evaluated independently.
+    a = P.battery["current_a"]["a"]
+    I_a = sum(c * 0.6**k for k, c in enumerate(a))
+    assert res.df["current_a"].to_numpy() == pytest.approx(I_a, rel=1e-12)
+    Q_ah = P.battery["capacity_ah"]
+    expected_pct = I_a * T / (36.0 * Q_ah)  # 100 I t / (3600 Q)
+    assert res.metrics["soc_used_pct"] == pytest.approx(expected_pct, rel=1e-9)
+    assert res.metrics["charge_used_mah"] == pytest.approx(I_a * T / 3.6, rel=1e-9)
+    # Energy = integral V I dt, with V between the final and the initial terminal voltage.
+    V = res.df["voltage_v"].to_numpy()
+    E_wh = res.metrics["energy_used_wh"]
+    assert V[-1] * I_a * T / 3600 <= E_wh <= V[0] * I_a * T / 3600
+    assert E_wh == pytest.approx(np.mean(0.5 * (V[1:] + V[:-1])) * I_a * T / 3600, rel=1e-4)
+    # Terminal voltage = OCV(SOC) - R I.
+    b = P.battery
+    soc = res.df["soc_pct"].to_numpy()
+    lo_v, hi_v = b["cell_voltage_empty_v"], b["cell_voltage_full_v"]
+    ocv = b["cells"] * (lo_v + (hi_v - lo_v) * soc / 100)
+    np.testing.assert_allclose(V, ocv - b["internal_resistance_ohm"] * I_a, rtol=1e-12)
+
+
+def test_model_functions_have_the_documented_shapes():
+    x = initial_state(P)
+    assert x.shape == (NX,)
+    assert np.asarray(M.step(x, hover_trim(PV), PV, W0, 0.01)).shape == (NX, 1)
+    assert float(M.current(x, hover_trim(PV), PV)) > 0
