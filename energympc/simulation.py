@@ -134,8 +134,9 @@ def simulate(
         raise InputError(
             f"simulate: duration expected a positive number of seconds, got {duration_s}"
         )
-    ratio = plant_rate_hz / control_rate_hz
-    if plant_rate_hz <= 0 or control_rate_hz <= 0 or abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
+    ok = plant_rate_hz > 0 and control_rate_hz > 0  # (checked before dividing)
+    ratio = plant_rate_hz / control_rate_hz if ok else 0.0
+    if not ok or abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
         raise InputError(
             f"simulate: plant rate {plant_rate_hz:g} Hz must be a positive integer multiple of "
             f"the control rate {control_rate_hz:g} Hz"
