@@ -7,6 +7,8 @@ near-zero number measures nothing). Delay within 5 ms.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
@@ -133,7 +135,6 @@ def test_shipped_datasets_identify_through_the_cli(tmp_path, capsys):
     """The files under identification/ are what the twin writes, and identify recovers
     tvc2.yaml from them; the parameter file keeps the keys it did not fit."""
     import json
-    from pathlib import Path
 
     from energympc.cli import main
 
@@ -150,3 +151,68 @@ def test_shipped_datasets_identify_through_the_cli(tmp_path, capsys):
     assert (tmp_path / "rep" / "thrust.png").stat().st_size > 10_000
     rep = json.loads((tmp_path / "rep" / "thrust.json").read_text())
     assert set(rep["fits"][0]["ci95"]) == {"c2", "c1", "c0"} and rep["fits"][0]["r2"] > 0.999
+
+
+def test_thrust_from_a_ros1_bag_like_the_reports(tmp_path):
+    """The report's recording: commands and a Bota WrenchStamped in one bag (ROS 1)."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    run = synthetic.Bench(seed=5).thrust()
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    W, V, C = (T[n] for n in ("geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Vector3",
+                              "std_msgs/msg/Float32MultiArray"))  # fmt: skip
+    t0 = 1_690_000_000 * 10**9
+    with Writer(tmp_path / "thrust.bag") as w:
+        cw = w.add_connection("/bota/wrench", W.__msgtype__, typestore=ts)
+        cc = w.add_connection("/tvc/inputs", C.__msgtype__, typestore=ts)
+        msgs = []
+        for t, fd in run["ft"][["t_s", "fd_n"]].to_numpy():
+            ns = t0 + int(round(t * 1e9))
+            stamp = T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+            m = W(header=T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="bota"),
+                  wrench=T["geometry_msgs/msg/Wrench"](force=V(x=0.0, y=0.0, z=fd),
+                                                       torque=V(x=0.0, y=0.0, z=0.0)))  # fmt: skip
+            msgs.append((ns, cw, ts.serialize_ros1(m, W.__msgtype__)))
+        lay = T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+        for row in run["cmd"].to_numpy():
+            ns = t0 + int(round(row[0] * 1e9))
+            m = C(layout=lay, data=row[1:].astype(np.float32))
+            msgs.append((ns, cc, ts.serialize_ros1(m, C.__msgtype__)))
+        for ns, conn, raw in sorted(msgs, key=lambda m: m[0]):
+            w.write(conn, ns, raw)
+    exp = tmp_path / "thrust.yaml"
+    exp.write_text(yaml.safe_dump({
+        "kind": "thrust",
+        "recordings": [{"file": "thrust.bag", "topics": {
+            "/bota/wrench": {"fd_n": "wrench.force.z"},
+            "/tvc/inputs": {"dR": "data[0]", "dP": "data[1]", "dF": "data[2]",
+                            "dFdiff": "data[3]"}}}],
+    }))  # fmt: skip
+    r = identify(exp)
+    _check_poly(r.fits[0], load_params().data["thrust_n"], "thrust from bag")
+    d = identify_delay_from(exp)
+    assert abs(d - 0.028) <= 0.005
+
+
+def identify_delay_from(exp_path):
+    d = yaml.safe_load(exp_path.read_text())
+    d["kind"] = "delay"
+    p = exp_path.with_name("delay.yaml")
+    p.write_text(yaml.safe_dump(d))
+    return identify(p).updates["input_delay_s"]
+
+
+def test_shipped_files_are_what_the_generator_writes(twin):
+    """identification/bench is reproducible from code (regenerate.sh), to the rounding unit."""
+    import pandas as pd
+
+    shipped = Path(__file__).resolve().parents[1] / "identification" / "bench"
+    names = sorted(p.name for p in (twin / "bench").iterdir())
+    assert names == sorted(p.name for p in shipped.iterdir())
+    for name in names:
+        a, b = pd.read_csv(twin / "bench" / name), pd.read_csv(shipped / name)
+        assert list(a.columns) == list(b.columns), name
+        num = a.select_dtypes("number").columns
+        np.testing.assert_allclose(a[num], b[num], rtol=0, atol=1.01e-2, err_msg=name)
