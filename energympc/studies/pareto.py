@@ -187,8 +187,8 @@ def _apply_tuning(ctrl, changes: dict):
         raise InputError(f"controller {getattr(ctrl, 'name', ctrl)!r} has no runtime tuning")
 
 
-def run_point(task: dict) -> dict:
-    """Closed-loop run of one study point; a row of metrics (units in the names)."""
+def simulate_point(task: dict):
+    """(SimResult, manoeuvre, params, controller) of one study point."""
     from ..simulation import simulate
 
     params = _params(task.get("params_file"))
@@ -196,11 +196,18 @@ def run_point(task: dict) -> dict:
     ctrl = _controller(task, params)
     if task["controller"] == "nmpc":
         _apply_tuning(ctrl, energy_tuning(task))
-    ref = man.reference()
     res = simulate(
-        ctrl, ref, man.duration_s, params, x0=man.x0(params), wind=man.wind_model(),
-        seed=int(task.get("seed", 0)), position_tolerance_m=man.tolerance_m,
+        ctrl, man.reference(), man.duration_s, params, x0=man.x0(params),
+        wind=man.wind_model(), seed=int(task.get("seed", 0)),
+        position_tolerance_m=man.tolerance_m,
     )  # fmt: skip
+    return res, man, params, ctrl
+
+
+def run_point(task: dict) -> dict:
+    """Closed-loop run of one study point; a row of metrics (units in the names)."""
+    res, man, params, ctrl = simulate_point(task)
+    ref = man.reference()
     m = res.metrics
     use = run_use(m, params, man.duration_s)
     speed = np.linalg.norm(res.df[["vn_mps", "ve_mps", "vd_mps"]].to_numpy(), axis=1)
