@@ -146,6 +146,25 @@ def _figure_delay(result, fit: DelayFit):
     return fig
 
 
+def _figure_inertia(fits):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(fits), figsize=(3.2 * len(fits), 2.8), squeeze=False)
+    for ax, f in zip(axes[0], fits, strict=True):
+        k = np.arange(1, len(f.periods_s) + 1)
+        ax.plot(k, f.periods_s, "o", color="tab:green", label="trial periods")
+        ax.axhline(f.period_s, color="tab:blue", label="mean")
+        ax.set_xlabel("trial")
+        ax.set_ylabel("period [s]")
+        ax.set_title(f"I_{f.axis} = {f.inertia_kgm2:.5f} kg m^2", fontsize=9)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def _figure_current(fit):
     import matplotlib
 
@@ -185,6 +204,8 @@ def write_report(result, out_dir: str | Path, stem: str | None = None) -> list[P
     fig = None
     if fits:
         fig = _figure_fit(result, fits)
+    elif result.kind == "inertia":
+        fig = _figure_inertia(result.fits)
     elif result.kind == "delay":
         fig = _figure_delay(result, result.fits[0])
     elif result.kind == "current" and result.obj is not None:
