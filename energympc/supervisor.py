@@ -390,6 +390,7 @@ class Supervisor:
             "supervisor_ms": total_ms,
             "latency_s": latency_ms * 1e-3,
             "deadline_miss": "deadline_miss" in p_faults,
+            "injected_latency_ms": injected,
             "nmpc_status": str(info_p.get("status", "skipped")) if info_p else "skipped",
             "iterations": info_p.get("iterations", np.nan),
             "cost": info_p.get("cost", np.nan),
@@ -435,6 +436,7 @@ def build_supervised(
     control_rate_hz: float = 50.0,
     delay_s: float | None = None,
     config: SupervisorConfig | None = None,
+    clock=time.perf_counter,
 ) -> Supervisor:
     """``primary`` (an NMPC) supervised with the cascaded PID as fallback."""
     from .pid import CascadedPID
@@ -444,4 +446,4 @@ def build_supervised(
     cfg = config or SupervisorConfig()
     cfg.control_period_s = 1.0 / control_rate_hz
     cfg.delay_s = delay_s
-    return Supervisor(primary, fallback, params, constraints, cfg)
+    return Supervisor(primary, fallback, params, constraints, cfg, clock=clock)
