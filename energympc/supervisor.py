@@ -36,6 +36,7 @@ from .parameters import Constraints, Params, load_constraints
 from .reference import Reference, TimeSeries
 
 NMPC, FALLBACK, LANDED = "nmpc", "fallback", "landed"
+CLOCKS = {"wall": time.perf_counter, "cpu": time.thread_time}
 
 
 @dataclass
@@ -43,6 +44,10 @@ class SupervisorConfig:
     """Thresholds of the supervisor (SI units; ``*_deg`` in degrees)."""
 
     control_period_s: float = 0.02
+    # What a solve's duration is measured with: "wall" (time.perf_counter, what a dedicated
+    # flight computer sees) or "cpu" (this thread's CPU time: the controller's own computation,
+    # unaffected by other processes sharing the machine; used by the Monte Carlo study).
+    clock: str = "wall"
     deadline_fraction: float = 0.8  # the NMPC's command must be ready 0.8 T after the sample
     rearm_after: int = 10  # consecutive healthy, consistent shadow solves before re-arming
     blend_s: float = 0.04  # bumpless blend from the last command after a switch
@@ -122,7 +127,7 @@ class Supervisor:
         params: Params,
         constraints: Constraints | None = None,
         config: SupervisorConfig | None = None,
-        clock=time.perf_counter,
+        clock=None,
     ):
         self.primary, self.fallback = primary, fallback
         self.cfg = config or SupervisorConfig()
@@ -132,7 +137,10 @@ class Supervisor:
         self.u_trim = np.clip(hover_trim(_param_vector(params)), self.lo, self.hi)
         self.comp = DelayCompensator(params, self.cfg.delay_s)
         self.name = f"supervised {getattr(primary, 'name', 'nmpc')}"
-        self.clock = clock  # seconds; injectable so that tests of timing logic are exact
+        if self.cfg.clock not in CLOCKS:
+            raise ValueError(f"SupervisorConfig.clock: expected one of {sorted(CLOCKS)}")
+        # seconds; injectable so that tests of the timing logic are exact
+        self.clock = clock or CLOCKS[self.cfg.clock]
         self.s = _State()
 
     # ----------------------------------------------------------------------------------------
@@ -436,7 +444,7 @@ def build_supervised(
     control_rate_hz: float = 50.0,
     delay_s: float | None = None,
     config: SupervisorConfig | None = None,
-    clock=time.perf_counter,
+    clock=None,
 ) -> Supervisor:
     """``primary`` (an NMPC) supervised with the cascaded PID as fallback."""
     from .pid import CascadedPID

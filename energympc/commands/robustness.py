@@ -48,6 +48,13 @@ def add_arguments(p) -> None:
         metavar="M",
         help="end within this distance of the reference (default 0.3 m)",
     )
+    p.add_argument(
+        "--clock",
+        choices=("cpu", "wall"),
+        default="cpu",
+        help="solve time against the deadline: the controller's own CPU time (default; "
+        "the study's workers share the machine) or wall time",
+    )
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument(
         "--executor",
@@ -81,9 +88,11 @@ def run(args) -> int:
     sup = "nosup" if args.no_supervisor else "sup"
     study_id = check_study_id(
         args.study_id
-        or f"robust-{args.manoeuvre}-{sup}-w{args.w_energy:g}-wind{args.wind_max:g}-s{args.seed}"
+        or f"robust-{args.manoeuvre}-{sup}-w{args.w_energy:g}-wind{args.wind_max:g}-{args.clock}"
+        f"-s{args.seed}"
     )
     extra = {
+        "clock": args.clock,
         "wind_max_mps": args.wind_max,
         "gust_max_mps": args.gust_max,
         "success_m": args.success_m,

@@ -131,6 +131,12 @@ def add_arguments(p) -> None:
         help="solve deadline as a fraction of the control period (default 0.8)",
     )
     g.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="solve time measured as wall time (default) or as this thread's CPU time",
+    )
+    g.add_argument(
         "--min-altitude",
         type=nonneg_float,
         default=0.2,
@@ -335,6 +341,7 @@ def run(args) -> int:
         delay_compensation=not args.no_delay_compensation,
         min_altitude_m=args.min_altitude,
         battery_reserve_pct=args.battery_reserve,
+        clock=args.clock,
     )
     if args.no_supervisor:
         from ..delay import DelayCompensated

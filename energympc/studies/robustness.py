@@ -54,7 +54,8 @@ def _controller(task: dict, params, constraints):
     from ..supervisor import SupervisorConfig, build_nmpc, build_supervised
 
     key = (task["setting"], task.get("solver", "embedded"), task.get("mode", "rti"),
-           bool(task.get("supervisor", True)), float(task.get("w_energy", 0.0)))  # fmt: skip
+           bool(task.get("supervisor", True)), float(task.get("w_energy", 0.0)),
+           task.get("clock", "cpu"))  # fmt: skip
     if key not in _CACHE:
         from ..commands.run import normalised_tuning
         from ..manoeuvres import get_manoeuvre
@@ -67,7 +68,9 @@ def _controller(task: dict, params, constraints):
         tuning = normalised_tuning(nmpc, params, man.reference(), man.x0(params), w, "charge")
         nmpc.update_tuning(**tuning)
         if task.get("supervisor", True):
-            ctrl = build_supervised(params, constraints, nmpc, config=SupervisorConfig())
+            ctrl = build_supervised(
+                params, constraints, nmpc, config=SupervisorConfig(clock=task.get("clock", "cpu"))
+            )
         else:
             from ..delay import DelayCompensated
 
