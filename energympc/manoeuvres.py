@@ -86,7 +86,7 @@ class Circle(Reference):
     (speed ramped up from rest, no step in the commanded acceleration); circle
     p = c + r [cos phi, sin phi, 0] (starts at c + [r, 0, 0]); figure-eight (Gerono lemniscate)
     p = c + r [sin phi, sin phi cos phi, 0] (starts at c; its speed varies between about
-    0.7 and 1.4 x ``speed_mps``). Velocities are analytic.
+    0.66 and 1.41 x ``speed_mps``). Velocities are analytic.
     """
 
     def __init__(self, centre_m, radius_m, speed_mps, ramp_s=1.0, yaw_rad=0.0, shape="circle"):

@@ -18,6 +18,8 @@ HELP = "closed-loop simulation of a manoeuvre (tracking, current, SOC, energy)"
 
 
 def add_arguments(p) -> None:
+    from ..controllers import available
+
     p.add_argument(
         "--manoeuvre",
         default="hover",
@@ -33,7 +35,7 @@ def add_arguments(p) -> None:
         "--controller",
         default="pid",
         metavar="NAME",
-        help="controller (default: pid; see energympc.controllers)",
+        help=f"controller: {', '.join(available())} (default: pid)",
     )
     p.add_argument(
         "--duration",
