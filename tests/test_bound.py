@@ -44,10 +44,12 @@ def test_hover_bound_is_the_hover_draw_by_jensen():
     """At rest at start and end, the mean thrust is m g; with current convex in thrust the bound
     is the hover draw, up to the documented allowances (drag, final speed, curve shift)."""
     params = load_params()
-    b = solve_bound(BoundProblem((0, 0, -1), (0, 0, -1), 5.0), params)
+    prob = BoundProblem((0, 0, -1), (0, 0, -1), 5.0)
+    b = solve_bound(prob, params, v_cap_mps=0.5, end_speed_mps=0.0)  # allowances ~0
     hov = hover_use(params, 5.0)
-    assert b["charge_mah"] <= hov["charge_mah"]
-    assert b["charge_mah"] > 0.97 * hov["charge_mah"]
+    assert 0.995 * hov["charge_mah"] < b["charge_mah"] <= hov["charge_mah"]
+    loose = solve_bound(prob, params)  # default class: v <= 4 m/s, final speed <= 0.2 m/s
+    assert loose["charge_mah"] < b["charge_mah"]
     assert b["energy_wh"] <= hov["energy_wh"]
     assert b["charge_mah_lossless_gap_n"] < 1e-4  # |F| = Gamma at the optimum: lossless
 

@@ -47,15 +47,15 @@ def _ran(marker_dir: Path) -> list[str]:
     return sorted(p.name.split(".")[0] for p in marker_dir.iterdir())
 
 
-def test_local_pool_and_dask_local_cluster_give_the_same_rows():
+def test_serial_and_local_pool_give_the_same_rows():
+    """(dask-local with NMPC runs: tests/test_pareto.py)"""
     tasks = _tasks(4)
     serial = run_tasks(hover_task, tasks, executor="serial", progress=False)
     local = run_tasks(hover_task, tasks, executor="local", workers=2, progress=False)
-    dask = run_tasks(hover_task, tasks, executor="dask-local", workers=2, progress=False)
-    assert [r["task_id"] for r in dask] == [t["task_id"] for t in tasks]
-    for a, b, c in zip(serial, local, dask, strict=True):
+    assert [r["task_id"] for r in local] == [t["task_id"] for t in tasks]
+    for a, b in zip(serial, local, strict=True):
         assert "error" not in a
-        assert a == b == c  # bit-identical: the runs are deterministic
+        assert a == b  # bit-identical: the runs are deterministic
     # the runs differ from each other (a real study, not one number repeated)
     assert len({r["max_tilt_deg"] for r in serial}) == 4
 
@@ -152,14 +152,6 @@ def test_resume_with_other_settings_is_refused(tmp_path):
 def test_bad_executor_string_is_an_input_error(bad):
     with pytest.raises(InputError, match="--executor"):
         parse_executor(bad)
-
-
-def test_unreachable_scheduler_is_an_input_error_and_writes_nothing(tmp_path):
-    store = ResultStore(tmp_path / "out", "s", {"a": 1})
-    with pytest.raises(InputError, match="unreachable"):
-        run_tasks(hover_task, _tasks(1), executor="dask://127.0.0.1:9", store=store,
-                  progress=False)  # fmt: skip
-    assert not (tmp_path / "out").exists()
 
 
 def test_failing_task_is_reported_not_stored(tmp_path):

@@ -19,8 +19,8 @@ def add_arguments(p) -> None:
     p.add_argument("--params", metavar="FILE", help="vehicle parameters YAML (default: shipped)")
     p.add_argument("--tilt-max-deg", type=positive_float, default=60.0,
                    help="thrust tilt cone half-angle [deg] (default 60)")  # fmt: skip
-    p.add_argument("--v-cap", type=positive_float, default=2.0,
-                   help="speed cap [m/s] of the flights the bound covers (default 2)")  # fmt: skip
+    p.add_argument("--v-cap", type=positive_float, default=4.0,
+                   help="speed cap [m/s] of the flights the bound covers (default 4)")  # fmt: skip
     p.add_argument("--end-speed", type=nonneg_float, default=0.2,
                    help="largest final speed [m/s] counted as at rest (default 0.2)")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON object")

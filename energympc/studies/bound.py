@@ -125,7 +125,7 @@ def solve_bound(
     *,
     dt_s: float = 0.02,
     tilt_max_deg: float = 60.0,
-    v_cap_mps: float = 2.0,
+    v_cap_mps: float = 4.0,
     end_speed_mps: float = 0.2,
 ) -> dict:
     """Solve the charge and the energy relaxations; dict of bounds, hover use and diagnostics."""

@@ -190,7 +190,7 @@ def _dask_client(spec: ExecutorSpec, workers: int):
         client = Client(cluster)
     else:
         try:
-            client = Client(spec.address, timeout="5s")
+            client = Client(spec.address, timeout="3s")
         except (OSError, TimeoutError) as e:
             raise InputError(
                 f"--executor: dask scheduler {spec.address} unreachable ({type(e).__name__})"
