@@ -4,9 +4,12 @@ A factory is called as ``factory(params, constraints, **options)`` and returns a
 follows :class:`energympc.controller.Controller`. Register another controller with::
 
     @register("nmpc", "the report's tracking NMPC (embedded RTI solver)")
-    def _nmpc(params, constraints, **options):
+    def _nmpc(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
         from .nmpc import NMPCController
-        return NMPCController(params, constraints, **options)
+        return NMPCController(params, constraints)
+
+``energympc simulate`` passes ``control_rate_hz`` and ``delay_s`` (the input delay the plant has
+and the controller may compensate); a factory takes what it needs and ignores the rest.
 
 Imports live inside the factories so that listing the names stays cheap.
 """
