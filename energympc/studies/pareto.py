@@ -360,6 +360,7 @@ def run_study(
     (track,) = _ok(run_tasks(run_point, [{**base, "task_id": "p000", "kind": "sweep",
                                           "weight": 0.0}], desc="anchor", **common))  # fmt: skip
     prov = provisional_scales(track, spec, params)
+    n_anchor_runs = 0
     if spec.controller == "nmpc":
         cands = [{**base, "task_id": f"anchor-{i}", "kind": "anchor", "weight": w, **prov}
                  for i, w in enumerate(HEAVY_CANDIDATES)]  # fmt: skip
@@ -370,6 +371,7 @@ def run_study(
         heavy = None
         for k in range(0, len(cands), batch):
             got = _ok(run_tasks(run_point, cands[k : k + batch], desc="anchors", **common))
+            n_anchor_runs += len(got)
             usable = [r for r in got if _usable(r)]
             if usable:
                 heavy = usable[0]
@@ -405,6 +407,7 @@ def run_study(
     summary = summarise_front(df, spec)
     summary["scales"] = scales
     summary["anchors"] = {"tracking_only": _brief(track), "energy_heavy": _brief(heavy)}
+    summary["n_runs_total"] = len(df) + n_anchor_runs
     summary["wall_s"] = time.perf_counter() - t0
     summary["study_id"] = store.study_id if store else None
     return df, summary
