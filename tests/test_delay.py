@@ -78,3 +78,25 @@ def test_zero_delay_wrapper_is_transparent():
     u, info = wrapped.step(0.3, x, SetPoint())
     assert u == pytest.approx(np.r_[x[6:9], 0.3])
     assert info["delay_compensation_s"] == 0.0
+
+
+def test_compensated_nmpc_is_the_delay_free_loop_shifted_by_the_delay():
+    # With an exact model the compensated loop acts at t + d on x(t + d): from time d on it
+    # flies exactly the delay-free closed loop started at x(d) (the first d is dead time).
+    from energympc.parameters import load_constraints
+    from energympc.supervisor import build_nmpc
+
+    c = load_constraints()
+    nmpc = build_nmpc(P, c)
+    d = 0.03  # 6 plant steps
+    x0 = initial_state(P, (0, 0, -1), quat.from_euler(0.0, np.radians(-30), 0.0))
+    ref = SetPoint((0.0, 0.0, -1.0))
+    comp = DelayCompensated(nmpc, P, d, (c.u_lower, c.u_upper))
+    rc = simulate(comp, ref, 1.0, P, x0=x0, delay_s=d)
+    xc = rc.df.iloc[:, 1:15].to_numpy()
+    r0 = simulate(nmpc, ref, 1.0 - d, P, x0=xc[6], delay_s=0.0)
+    x0_loop = r0.df.iloc[:, 1:15].to_numpy()
+    assert np.max(np.abs(xc[6:] - x0_loop)) < 1e-6
+    # the uncompensated loop on the same delayed plant is a different trajectory
+    ru = simulate(nmpc, ref, 1.0, P, x0=x0, delay_s=d)
+    assert np.max(np.abs(ru.df.iloc[6:, 1:15].to_numpy() - x0_loop)) > 1e-2
