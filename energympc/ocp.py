@@ -334,21 +334,54 @@ class MultipleShootingOCP:
         return X, U, xN, out, term
 
     def nlp(self):
-        """(w_ip, P, J, g) for nlpsol: w_ip = [w, s_eps, s_res]; g = [defects, E - s_eps,
-        soc_N + s_res]."""
-        W = ca.MX.sym("w", self.nw + 2)
-        P = ca.MX.sym("P", self.layout.size)
-        X, U, xN, st, term = self._mapped(W, P)
-        xn, l, E = st[0], st[3], st[6]
+        """(w_ip, P, J, g) for nlpsol: w_ip = [w, s_eps, s_res, lifted substep states]; g =
+        [defects, E - s_eps, soc_N + s_res]. The RK4 substeps of each interval are lifted
+        (their intermediate states are variables tied by equality constraints): the same
+        optimum as the un-lifted NLP, with derivatives 4x shallower, which is what keeps
+        IPOPT's exact Hessian affordable."""
+        N, S = self.N, self.substeps
+        n_lift = N * (S - 1) * NX
+        W = ca.SX.sym("w", self.nw + 2 + n_lift)
+        P = ca.SX.sym("P", self.layout.size)
+        s = self.layout.sym(P)
+        Ps, ss, x, u, xref, l_track, rate = _stage_symbols(self.layout)
+        one = ca.Function(
+            "rk4_one", [x, u, Ps], [M.rk4(M.dynamics, x, u, ss["p"], ss["wind"], ss["h"] / S, 1)]
+        )
+        lag = ca.Function("lag", [x, u, xref, Ps], [l_track, rate])
+        track = s["w_track"] / s["track_scale"]
+        wen = s["w_energy"] / s["energy_scale"]
+        Xref = ca.reshape(P[self.layout.slices["xref"]], NREF, N + 1)
+        J, E, g = 0, 0, []
+        lift = self.nw + 2
+        for k in range(N):
+            xk, uk = W[self.ix(k)], W[self.iu(k)]
+            lk, rk = lag(xk, uk, Xref[:, k], P)
+            J += track * s["h"] * lk
+            E += s["h"] * rk
+            y = xk
+            for j in range(S - 1):
+                o = lift + (k * (S - 1) + j) * NX
+                yj = W[o : o + NX]
+                g.append(one(y, uk, P) - yj)
+                y = yj
+            g.append(one(y, uk, P) - W[self.ix(k + 1)])
+        xN = W[self.ix(N)]
         s_eps, s_res = W[self.nw], W[self.nw + 1]
-        rho = P[self.layout.slices["rho"]]
-        J = ca.sum2(l) + term[0] + rho * (s_eps + s_res)
-        g = ca.vertcat(ca.vec(xn - ca.horzcat(X[:, 1:], xN)), ca.sum2(E) - s_eps,
-                       xN[M.ISOC] + s_res)  # fmt: skip
-        return W, P, J, g
+        J += track * s["mayer"] * l_nc(xN, Xref[:, N], s["Q"]) + wen * E
+        J += s["rho"] * (s_eps + s_res)
+        g.append(ca.vertcat(E - s_eps, xN[M.ISOC] + s_res))
+        return W, P, J, ca.vertcat(*g)
+
+    def lifted_guess(self, w: np.ndarray) -> np.ndarray:
+        """Substep states for IPOPT's lifted NLP, linearly between the nodes of ``w``."""
+        X, _ = self.unpack(w)
+        S = self.substeps
+        rows = [X[k] + (j + 1) / S * (X[k + 1] - X[k]) for k in range(self.N) for j in range(S - 1)]
+        return np.concatenate(rows) if rows else np.zeros(0)
 
     def constraint_bounds(self, cfg: NMPCConfig) -> tuple[np.ndarray, np.ndarray]:
-        n = self.N * NX
+        n = self.N * self.substeps * NX
         eps, res = soft_constraint_bounds(cfg)
         return (np.concatenate([np.zeros(n), [-BIG, res]]),
                 np.concatenate([np.zeros(n), [eps, BIG]]))  # fmt: skip
@@ -362,9 +395,10 @@ class MultipleShootingOCP:
         ubw = np.concatenate([np.tile(np.concatenate([ubx, cfg.u_upper]), self.N), ubx])
         if x0 is not None:
             lbw[:NX] = ubw[:NX] = x0
-        if slacks:
-            lbw = np.concatenate([lbw, [0.0, 0.0]])
-            ubw = np.concatenate([ubw, [BIG, BIG]])
+        if slacks:  # IPOPT's vector: slacks, then the lifted substep states (free)
+            n_lift = self.N * (self.substeps - 1) * NX
+            lbw = np.concatenate([lbw, [0.0, 0.0], np.full(n_lift, -BIG)])
+            ubw = np.concatenate([ubw, [BIG, BIG], np.full(n_lift, BIG)])
         return lbw, ubw
 
     def linearization_function(self) -> ca.Function:
@@ -446,6 +480,9 @@ class RadauOCP:
         X = np.array([w[self.ix(k)] for k in range(self.N + 1)])
         U = np.array([w[self.iu(k)] for k in range(self.N)])
         return X, U
+
+    def lifted_guess(self, w):
+        return np.zeros(0)
 
     def initial_guess(self, x0, u):
         seg = np.concatenate([np.tile(x0, self.D + 1), u])

@@ -68,6 +68,8 @@ class CompiledSQP:
         lib.ems_free.argtypes = [ctypes.c_void_p]
         lib.ems_prepare.argtypes = [ctypes.c_void_p, _DP, _DP, _DP]
         lib.ems_feedback.argtypes = [ctypes.c_void_p, _DP, _DP, _DP, _DP, _DP, _IP, _DP, _DP, _DP]
+        lib.ems_costates.argtypes = [ctypes.c_void_p, _DP]
+        lib.ems_add_hessian.argtypes = [ctypes.c_void_p, _DP]
         self.lib = lib
         self.mem = ctypes.c_void_p(lib.ems_create())
         if not self.mem:
@@ -112,6 +114,17 @@ class CompiledSQP:
         """QP at the prepared linearisation with x_0 = self.x0; step in self.dw."""
         return self.lib.ems_feedback(*self._fb_args)
 
+    def costates(self) -> np.ndarray:
+        """Dynamics multipliers of the last QP, (14, N): column k = lambda_{k+1}."""
+        out = np.zeros(NX * self.ocp.N)
+        self.lib.ems_costates(self.mem, out.ctypes.data_as(_DP))
+        return out.reshape(self.ocp.N, NX).T
+
+    def add_hessian(self, H: np.ndarray) -> None:
+        """Add (18, 18 N) stage-Hessian terms to the prepared linearisation."""
+        buf = np.ascontiguousarray(np.asarray(H, dtype=float).T).ravel()  # blocks, col-major
+        self.lib.ems_add_hessian(self.mem, buf.ctypes.data_as(_DP))
+
 
 class EmbeddedSolver:
     """Gauss-Newton SQP on the compiled library: ``solve`` runs RTI (one iteration) or
@@ -122,6 +135,7 @@ class EmbeddedSolver:
     def __init__(self, ocp: MultipleShootingOCP):
         self.ocp = ocp
         self.lib = CompiledSQP(ocp)
+        self._hdyn = None
 
     def penalty(self, cfg: NMPCConfig, w: np.ndarray, energy: float) -> float:
         """Exact-penalty value of the soft constraints at w (what the slacks cost in IPOPT)."""
@@ -129,10 +143,34 @@ class EmbeddedSolver:
         soc_n = w[self.ocp.ix(self.ocp.N)][13]
         return cfg.slack_penalty * (max(0.0, energy - eps) + max(0.0, res - soc_n))
 
+    def _dynamics_curvature(self, P) -> np.ndarray:
+        """sum_i lambda_{k+1,i} d2F_i/dz2 at the prepared point for every interval (18, 18N):
+        in-memory CasADi (only the converged mode's last iterations use it)."""
+        if self._hdyn is None:
+            import casadi as ca
+
+            from .. import model as M
+            from ..ocp import _stage_symbols
+
+            Ps, s, x, u, _, _, rate = _stage_symbols(self.ocp.layout)
+            lam = ca.SX.sym("lam", NX)
+            lam_e = ca.SX.sym("lam_e")  # multiplier of the energy epsilon-constraint
+            xn = M.rk4(M.dynamics, x, u, s["p"], s["wind"], s["h"], self.ocp.substeps)
+            H = ca.hessian(ca.dot(lam, xn) + lam_e * s["h"] * rate, ca.vertcat(x, u))[0]
+            self._hdyn = ca.Function("ems_hdyn", [x, u, lam, lam_e, Ps], [H]).map(self.ocp.N)
+        X, U = self.ocp.unpack(self.lib.w)
+        lam_e = float(self.lib.lam[self.ocp.N])
+        return np.array(self._hdyn(X[:-1].T, U.T, self.lib.costates(), lam_e, P))
+
     def solve(self, x0, P, cfg, w, act=None, lam=None, *, max_iter=1, tol=1e-8):
-        """SQP from guess ``w``: ``max_iter == 1`` is one real-time iteration (full step);
-        otherwise iterate with a backtracking line search on the L1 merit function
-        J + sigma ||defects||_1 + soft-constraint penalty until the step is below ``tol``.
+        """SQP from guess ``w``: ``max_iter == 1`` is one real-time iteration (full Gauss-Newton
+        step). Otherwise iterate with a backtracking line search on the L1 merit function
+        J + sigma ||defects||_1 + soft-constraint penalty until the full step is below ``tol``;
+        once the step is below 3e-2 the curvature of the dynamics and of the energy constraint
+        (exact Hessian) is added, because Gauss-Newton alone contracts slowly (or not at all) on
+        this problem, whose dynamics multipliers are large (|lambda| ~ 30 at the benchmark's
+        optimum). If the exact-Hessian QP cannot be factorised (not convex) the iteration
+        falls back to Gauss-Newton.
         Returns dict(w, status, ok, iterations, qp_iterations, prep_ms, feedback_ms, cost,
         energy, act, lam, step)."""
         L = self.lib
@@ -145,16 +183,22 @@ class EmbeddedSolver:
         np.copyto(L.x0, x0)
         np.copyto(L.w, w)
         prep_ms = fb_ms = 0.0
-        status, it, qp_it, step, sigma = "max_iter", 0, 0, np.inf, 1.0
+        status, it, qp_it, step, sigma, exact = "max_iter", 0, 0, np.inf, 1.0, False
         t0 = time.perf_counter()
         bad = L.prepare() != 0
         prep_ms += (time.perf_counter() - t0) * 1e3
-        for it in range(1, max_iter + 1):
+        for it in range(1, max_iter + 1):  # noqa: B007 (it is reported)
             if bad:
                 status = "nonfinite"
                 break
             t0 = time.perf_counter()
+            act_saved = L.act.copy()
             flag = L.feedback()
+            if flag == 2 and exact:  # exact Hessian not convex here: Gauss-Newton step
+                exact = False
+                L.act[:] = act_saved
+                L.prepare()
+                flag = L.feedback()
             fb_ms += (time.perf_counter() - t0) * 1e3
             qp_it += int(L.info[0])
             if flag:
@@ -165,22 +209,29 @@ class EmbeddedSolver:
                 step = float(np.max(np.abs(L.dw)))
                 status = "ok"
                 break
+            step = float(np.max(np.abs(L.dw)))
+            if step < tol:
+                L.w += L.dw
+                L.prepare()
+                status = "ok"
+                break
             sigma = max(sigma, 1.5 * float(L.info[4]))
             w0, dw = L.w.copy(), L.dw.copy()
             phi0 = self._merit(cfg, w0, sigma)
             t0 = time.perf_counter()
             alpha = 1.0
-            for _ in range(12):
+            for _ in range(16):
                 np.copyto(L.w, w0 + alpha * dw)
                 bad = L.prepare() != 0
-                if not bad and self._merit(cfg, L.w, sigma) <= phi0 - 1e-6 * alpha * abs(phi0):
+                # non-increase of the merit (a relative Armijo margin stalls near the optimum,
+                # where the decrease per step is at the rounding level)
+                if not bad and self._merit(cfg, L.w, sigma) <= phi0 + 1e-13 * abs(phi0):
                     break
                 alpha *= 0.5
+            exact = step < 3e-2
+            if exact and not bad:
+                L.add_hessian(self._dynamics_curvature(P))
             prep_ms += (time.perf_counter() - t0) * 1e3
-            step = float(alpha * np.max(np.abs(dw)))
-            if step < tol:
-                status = "ok"
-                break
         ok = status == "ok" and bool(np.all(np.isfinite(L.w)))
         if not ok and status == "ok":
             status = "nonfinite"

@@ -40,6 +40,7 @@ typedef struct {
   double gq[NN][NZ], gqN[NX];
   double fv[NN][NU];
   double dxb[NN + 1][NX], dub[NN][NU]; /* base solution without general multipliers */
+  double lamd[NN][NX];                 /* dynamics multipliers lambda_{k+1} of the last QP */
   double reg;
   /* CasADi work */
   const double *arg[64];
@@ -464,6 +465,7 @@ int ems_feedback(void *mm, const double *w, const double *x0, const double *ulo,
     for (int i = 0; i < NX; ++i) {
       double s = m->p[k][i];
       for (int l = 0; l < NX; ++l) s += m->P[k][i + l * NX] * m->dx[k][l];
+      m->lamd[k - 1][i] = s;
       if (fabs(s) > lmax) lmax = fabs(s);
     }
   info[4] = lmax;
@@ -472,4 +474,18 @@ int ems_feedback(void *mm, const double *w, const double *x0, const double *ulo,
   info[2] = lam[NN];
   info[3] = lam[NN + 1];
   return status;
+}
+
+/* Dynamics multipliers lambda_1..lambda_N of the last QP (NX x NN, column k = lambda_{k+1}). */
+void ems_costates(void *mm, double *out) {
+  Mem *m = (Mem *)mm;
+  memcpy(out, m->lamd, sizeof(m->lamd));
+}
+
+/* Add the curvature of the dynamics sum_i lambda_i d2F_i (NZ x NZ x NN, column-major blocks)
+ * to the stage Hessians of the prepared linearisation: exact-Hessian SQP steps. */
+void ems_add_hessian(void *mm, const double *Hadd) {
+  Mem *m = (Mem *)mm;
+  for (int k = 0; k < NN; ++k)
+    for (int i = 0; i < NZ * NZ; ++i) m->H[k][i] += Hadd[k * NZ * NZ + i];
 }

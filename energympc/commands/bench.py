@@ -1,0 +1,227 @@
+"""Benchmark the NMPC solvers on the report's case (3.1 / Fig. 13), in one process and one run.
+
+Case: x0 at (0, 0, -1) m at rest, pitched -30 deg; reference: same position, upright, at rest;
+H = 2 s, N = 25, RK4 with 4 substeps, Q, R, mayer 10, u_s from constraints.yaml; closed loop at
+50 Hz for 3 s on the simulator (200 Hz plant, identified 28 ms delay) with IPOPT cold, IPOPT warm,
+the embedded SQP converged and the embedded RTI; then an RTI horizon sweep N in {10, 25, 50, 100}
+(H = 2 s). Closed-loop cost, the same for every solver: sum over plant samples of dt * l(x, u)
+plus mayer_factor * l_nc(x_end) (energympc.nmpc.closed_loop_cost). Times are wall times of the
+controller's step (Python included), measured side by side on this machine.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ._common import positive_float, print_json
+
+HELP = "benchmark the NMPC solvers (IPOPT vs embedded RTI) on the report's -30 deg recovery"
+SWEEP = (10, 25, 50, 100)
+
+
+def add_arguments(p):
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quick", action="store_true", help="short smoke run (CI): 1 s loops")
+    p.add_argument("--duration", type=positive_float, default=None, help="closed-loop seconds")
+    p.add_argument("--emit-c", metavar="DIR", help="also write the embedded solver's C sources")
+
+
+def benchmark_case():
+    """(x0 (14,), reference) of the report's -30 deg pitch recovery."""
+    from .. import quaternion as quat
+    from ..parameters import load_params
+    from ..reference import SetPoint
+
+    x0 = np.zeros(14)
+    x0[6:9] = (0.0, 0.0, -1.0)
+    x0[9:13] = quat.from_euler(0.0, np.radians(-30.0), 0.0)
+    x0[13] = load_params().battery["initial_soc_pct"]
+    return x0, SetPoint((0.0, 0.0, -1.0), 0.0)
+
+
+def recovery_time_s(df, tilt_deg: float = 5.0) -> float:
+    """First time after which the tilt stays below ``tilt_deg`` until the end (nan if never)."""
+    from .. import quaternion as quat
+
+    tilt = np.degrees(quat.tilt_rad(df[["qw", "qx", "qy", "qz"]].to_numpy()))
+    bad = np.nonzero(tilt > tilt_deg)[0]
+    t = df["t_s"].to_numpy()
+    if bad.size == 0:
+        return 0.0
+    return float("nan") if bad[-1] == len(t) - 1 else float(t[bad[-1] + 1])
+
+
+def open_loop_check(cfg, params, x0, reference) -> dict:
+    """Report 3.3 sanity check: first OCP solved converged by the embedded SQP and by IPOPT
+    (both from the hover guess), and by IPOPT on Radau collocation (N=6, D=4)."""
+    from ..model import hover_trim, param_vector
+    from ..nmpc import NMPCController
+    from ..ocp import RadauOCP
+    from ..solvers.ipopt import IpoptSolver
+
+    emb = NMPCController(cfg, solver="embedded", mode="converged", params=params, tol=1e-10,
+                         max_iter=500)  # fmt: skip
+    u_e, info_e = emb.step(0.0, x0, reference)
+    o = emb.ocp
+    P = emb.parameters(0.0, reference)
+    ip = IpoptSolver(o)
+    guess = o.initial_guess(x0, hover_trim(param_vector(params)))
+    r_cold = ip.solve(x0, P, cfg, guess)
+    _, U_cold = o.unpack(r_cold["w"])
+    out = {
+        "embedded_status": info_e["status"],
+        "embedded_iterations": info_e["iterations"],
+        "open_loop_cost": info_e["cost"],
+        "open_loop_u0": [float(v) for v in u_e],
+        "ipopt_from_hover": {
+            "cost": r_cold["cost"],
+            "u0": U_cold[0].tolist(),
+            "status": r_cold["status"],
+        },  # fmt: skip
+    }
+    d = out["ipopt_from_hover"]
+    d["u0_max_abs_diff"] = float(np.max(np.abs(np.array(d["u0"]) - u_e)))
+    d["cost_rel_diff"] = abs(d["cost"] - info_e["cost"]) / abs(info_e["cost"])
+    rcfg = cfg.replace(transcription="radau", nodes=6, radau_degree=4)
+    ro = RadauOCP(rcfg)
+    rip = IpoptSolver(ro)
+    Pr = ro.layout.pack(rcfg, param_vector(params), reference.states(ro.ref_times(rcfg.h)),
+                        rcfg.h)  # fmt: skip
+    rr = rip.solve(x0, Pr, rcfg, ro.initial_guess(x0, hover_trim(param_vector(params))))
+    Xr, Ur = ro.unpack(rr["w"])
+    Xe = info_e["predicted_x"]
+    te = o.node_times(cfg.h)
+    tr = ro.node_times(rcfg.h)
+    Xe_at = np.column_stack([np.interp(tr, te, Xe[:, i]) for i in range(14)])
+    out["radau"] = {
+        "segments": 6, "degree": 4, "status": rr["status"], "cost": rr["cost"],
+        "u0": Ur[0].tolist(), "u0_max_abs_diff": float(np.max(np.abs(Ur[0] - u_e))),
+        "position_max_diff_m": float(np.max(np.abs(Xr[:, 6:9] - Xe_at[:, 6:9]))),
+        "quaternion_max_diff": float(np.max(np.abs(Xr[:, 9:13] - Xe_at[:, 9:13]))),
+    }  # fmt: skip
+    return out
+
+
+def closed_loop(ctrl, params, x0, reference, duration, cfg) -> dict:
+    from ..nmpc import closed_loop_cost
+    from ..simulation import simulate
+
+    t0 = time.perf_counter()
+    res = simulate(ctrl, reference, duration, params, x0=x0)
+    wall = time.perf_counter() - t0
+    ms = res.controls["solve_ms"].to_numpy()
+    steps = res.steps
+    out = {
+        "solver": ctrl.solver_name,
+        "steps": len(ms),
+        "median_ms": float(np.median(ms)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(np.max(ms)),
+        "p99_ms_after_first": float(np.percentile(ms[1:], 99)) if len(ms) > 1 else float("nan"),
+        "closed_loop_cost": closed_loop_cost(res.df, reference, cfg),
+        "final_position_error_m": res.metrics["final_position_error_m"],
+        "final_attitude_error_deg": res.metrics["final_attitude_error_deg"],
+        "recovery_time_s": recovery_time_s(res.df),
+        "failures": res.metrics["controller_failures"],
+        "wall_s": wall,
+    }
+    prep = [s.get("prep_ms") for s in steps[1:] if s.get("prep_ms") is not None]
+    fb = [s.get("feedback_ms") for s in steps[1:] if s.get("feedback_ms") is not None]
+    if prep:
+        out["prep_median_ms"] = float(np.median(prep))
+        out["feedback_median_ms"] = float(np.median(fb))
+    return out
+
+
+def run_bench(quick: bool = False, duration: float | None = None) -> dict:
+    from ..nmpc import NMPCConfig, NMPCController
+    from ..parameters import load_params
+
+    t_start = time.perf_counter()
+    params = load_params()
+    cfg = NMPCConfig.from_constraints()
+    x0, ref = benchmark_case()
+    T = duration or (1.0 if quick else 3.0)
+    result = {"case": "pitch -30 deg recovery, H=2 s, N=25, RK4x4, 50 Hz", "duration_s": T}
+    result.update(open_loop_check(cfg, params, x0, ref))
+    runs = {}
+    variants = [("ipopt_warm", "ipopt", "converged", True),
+                ("embedded_converged", "embedded", "converged", True),
+                ("embedded_rti", "embedded", "rti", True)]  # fmt: skip
+    if not quick:
+        variants.insert(0, ("ipopt_cold", "ipopt", "converged", False))
+    for key, solver, mode, warm in variants:
+        ctrl = NMPCController(cfg, solver=solver, mode=mode, warm=warm, params=params)
+        runs[key] = closed_loop(ctrl, params, x0, ref, T, cfg)
+    result["closed_loop"] = runs
+    rti, ipw = runs["embedded_rti"], runs["ipopt_warm"]
+    result.update(
+        solver=rti["solver"],
+        ipopt_median_ms=ipw["median_ms"],
+        ipopt_cold_median_ms=runs.get("ipopt_cold", {}).get("median_ms"),
+        embedded_rti_median_ms=rti["median_ms"],
+        embedded_rti_p99_ms=rti["p99_ms"],
+        embedded_rti_p99_ms_after_first=rti["p99_ms_after_first"],
+        embedded_rti_prep_median_ms=rti.get("prep_median_ms"),
+        embedded_rti_feedback_median_ms=rti.get("feedback_median_ms"),
+        embedded_converged_median_ms=runs["embedded_converged"]["median_ms"],
+        speedup_rti_vs_ipopt=ipw["median_ms"] / rti["median_ms"],
+        closed_loop_cost_gap=(rti["closed_loop_cost"] - ipw["closed_loop_cost"])
+        / ipw["closed_loop_cost"],
+    )
+    scaling = {}
+    for n in (10, 25) if quick else SWEEP:
+        ctrl = NMPCController(cfg.replace(nodes=n), solver="embedded", mode="rti", params=params)
+        r = closed_loop(ctrl, params, x0, ref, T, cfg.replace(nodes=n))
+        scaling[str(n)] = r["median_ms"]
+    result["horizon_scaling"] = scaling
+    if "100" in scaling:
+        result["horizon_ratio_100_vs_25"] = scaling["100"] / scaling["25"]
+    result["wall_s"] = time.perf_counter() - t_start
+    return result
+
+
+def format_table(r: dict) -> str:
+    lines = [f"energympc bench: {r['case']}, closed loop {r['duration_s']:g} s", ""]
+    lines.append(f"{'solver':<28}{'median ms':>10}{'p99 ms':>9}{'cost':>9}{'final err m':>13}"
+                 f"{'recovery s':>12}{'fails':>7}")  # fmt: skip
+    for v in r["closed_loop"].values():
+        lines.append(f"{v['solver']:<28}{v['median_ms']:>10.3f}{v['p99_ms']:>9.3f}"
+                     f"{v['closed_loop_cost']:>9.4f}{v['final_position_error_m']:>13.4f}"
+                     f"{v['recovery_time_s']:>12.2f}{v['failures']:>7d}")  # fmt: skip
+    lines += [
+        "",
+        f"speedup RTI vs IPOPT (warm, median): {r['speedup_rti_vs_ipopt']:.0f}x; closed-loop "
+        f"cost gap RTI vs IPOPT: {100 * r['closed_loop_cost_gap']:+.2f}%",
+        f"RTI phases (median): preparation {r['embedded_rti_prep_median_ms']:.3f} ms, feedback "
+        f"{r['embedded_rti_feedback_median_ms']:.3f} ms; p99 after the cold first step "
+        f"{r['embedded_rti_p99_ms_after_first']:.3f} ms",
+        f"open loop (first OCP): cost {r['open_loop_cost']:.6f}, u0 "
+        f"{np.round(r['open_loop_u0'], 5).tolist()}; IPOPT: du0 "
+        f"{r['ipopt_from_hover']['u0_max_abs_diff']:.1e}, relative dcost "
+        f"{r['ipopt_from_hover']['cost_rel_diff']:.1e}",
+        f"Radau N=6 D=4: du0 {r['radau']['u0_max_abs_diff']:.3f}, position "
+        f"{r['radau']['position_max_diff_m']:.4f} m, quaternion "
+        f"{r['radau']['quaternion_max_diff']:.4f} from multiple shooting",
+        "horizon sweep (RTI median ms): "
+        + ", ".join(f"N={k}: {v:.3f}" for k, v in r["horizon_scaling"].items()),
+        f"wall {r['wall_s']:.1f} s",
+    ]
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    if args.emit_c:
+        from ..solvers.embedded import export_c
+
+        for path in export_c(args.emit_c):
+            if not args.json:
+                print(f"wrote {path}")
+    r = run_bench(quick=args.quick, duration=args.duration)
+    if args.json:
+        print_json(r)
+    else:
+        print(format_table(r))
+    return 0

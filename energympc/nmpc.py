@@ -1,0 +1,243 @@
+"""The NMPC controller (report 3): the OCP of :mod:`energympc.ocp` solved every control step by
+the embedded real-time SQP (default) or by IPOPT (reference), behind the protocol of
+:mod:`energympc.controller`.
+
+    ctrl = NMPCController(NMPCConfig.from_constraints(), solver="embedded", mode="rti")
+    u, info = ctrl.step(t, x, reference)
+
+Warm start: the previous plan shifted in time by the elapsed time (states interpolated, inputs
+held), and for the embedded solver the shifted input active set and multipliers. A failed or
+non-finite solve never reaches the actuators: the controller returns the previous plan's input
+for the current time, clipped to the bounds, with ``info["status"]`` the reason and
+``info["ok"] = False``. ``update_tuning(...)`` changes any runtime field of the config (weights,
+bounds, horizon length, energy options) without rebuilding; structural fields (nodes, substeps,
+transcription, degree) rebuild the solver.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from . import model as M
+from .errors import InputError
+from .ocp import NMPCConfig, build_ocp
+from .parameters import Constraints, Params, load_params
+from .reference import Reference
+
+__all__ = ["NMPCConfig", "NMPCController", "closed_loop_cost", "stage_cost_numeric"]
+
+_EXTRA_OPTIONS = {"control_rate_hz", "delay_s"}  # accepted from the controller registry
+
+
+class NMPCController:
+    """NMPC with ``solver`` "embedded" (real-time SQP, multiple shooting only) or "ipopt";
+    ``mode`` "rti" (one SQP iteration per step) or "converged"; ``warm`` (IPOPT) shifts the
+    previous solution, otherwise IPOPT starts every step from the hover guess."""
+
+    def __init__(
+        self,
+        config: NMPCConfig | Params | None = None,
+        constraints: Constraints | None = None,
+        *,
+        solver: str = "embedded",
+        mode: str = "rti",
+        params: Params | None = None,
+        warm: bool = True,
+        max_iter: int | None = None,
+        tol: float = 1e-6,
+        rti_init_iterations: int = 50,
+        **options,
+    ):
+        if isinstance(config, Params):  # registry form: NMPCController(params, constraints)
+            params, config = config, None
+        if config is None:
+            config = NMPCConfig.from_constraints(constraints)
+        extra = {k: v for k, v in options.items() if k not in _EXTRA_OPTIONS}
+        config = config.replace(**extra) if extra else config
+        config.validate()
+        if solver not in ("embedded", "ipopt"):
+            raise InputError(f"NMPC: solver '{solver}': expected 'embedded' or 'ipopt'")
+        if mode not in ("rti", "converged"):
+            raise InputError(f"NMPC: mode '{mode}': expected 'rti' or 'converged'")
+        if solver == "embedded" and config.transcription != "multiple_shooting":
+            raise InputError("NMPC: the embedded solver needs transcription 'multiple_shooting'")
+        self.solver_kind, self.mode, self.warm = solver, mode, warm
+        self.tol, self.rti_init_iterations = tol, rti_init_iterations
+        self.max_iter = max_iter or (1 if mode == "rti" else 100)
+        self.cfg = config
+        self.params = params or load_params()
+        self.pv = M.param_vector(self.params)
+        self._build()
+        self.reset(None)
+
+    # construction / tuning ---------------------------------------------------------------------
+    def _build(self):
+        self.ocp = build_ocp(self.cfg)
+        if self.solver_kind == "embedded":
+            from .solvers.embedded import EmbeddedSolver
+
+            self.solver = EmbeddedSolver(self.ocp)
+            self.solver_name = f"sqp-{self.mode}/riccati-pdas"
+        else:
+            from .solvers.ipopt import IpoptSolver
+
+            self.solver = IpoptSolver(self.ocp)
+            tr = "ms" if self.cfg.transcription == "multiple_shooting" else "radau"
+            self.solver_name = f"ipopt-{'warm' if self.warm else 'cold'}/{tr}"
+        self.name = f"nmpc[{self.solver_name}]"
+        self._structure = tuple(getattr(self.cfg, k) for k in NMPCConfig.STRUCTURAL)
+
+    def update_tuning(self, **changes) -> None:
+        """Change config fields (weights, bounds, horizon_s, energy options: no rebuild;
+        nodes, rk4_substeps, transcription, radau_degree: rebuild)."""
+        self.cfg = self.cfg.replace(**changes)
+        if tuple(getattr(self.cfg, k) for k in NMPCConfig.STRUCTURAL) != self._structure:
+            self._build()
+            self.reset(None)
+
+    def update_model(self, params: Params | np.ndarray) -> None:
+        """Use other model parameters in the OCP (a runtime parameter: no rebuild)."""
+        pv = M.param_vector(params) if isinstance(params, Params) else np.asarray(params, float)
+        if pv.shape != (M.NP,) or not np.all(np.isfinite(pv)):
+            raise InputError(f"NMPC: model parameter vector expected {M.NP} finite values")
+        self.pv = pv
+
+    def reset(self, x0=None, t0: float = 0.0) -> None:
+        self._plan = None  # (t, w) of the last successful solve
+        self._act = np.zeros(self.ocp.N * M.NU, dtype=np.int32)
+        self._lam = np.zeros(self.ocp.N + 2)
+
+    # helpers ------------------------------------------------------------------------------------
+    def parameters(self, t: float, reference: Reference) -> np.ndarray:
+        """Runtime parameter vector for time ``t`` (x_ref sampled over the horizon)."""
+        h = self.cfg.h
+        x_ref = reference.states(t + self.ocp.ref_times(h))
+        return self.ocp.layout.pack(self.cfg, self.pv, x_ref, h)
+
+    def _hover_u(self) -> np.ndarray:
+        return np.clip(M.hover_trim(self.pv), self.cfg.u_lower, self.cfg.u_upper)
+
+    def _shifted(self, t: float):
+        """Previous plan moved to start at ``t``; None if there is none."""
+        if self._plan is None:
+            return None
+        t_prev, w_prev = self._plan
+        if self.cfg.transcription != "multiple_shooting":
+            return w_prev  # collocation: previous solution as is
+        o, h = self.ocp, self.cfg.h
+        X, U = o.unpack(w_prev)
+        tau = np.clip(t - t_prev + np.arange(o.N + 1) * h, 0.0, o.N * h)
+        grid = np.arange(o.N + 1) * h
+        Xs = np.column_stack([np.interp(tau, grid, X[:, i]) for i in range(M.NX)])
+        Xs[:, M.IQ] /= np.linalg.norm(Xs[:, M.IQ], axis=1, keepdims=True)
+        Us = U[np.minimum((tau[:-1] / h + 1e-9).astype(int), o.N - 1)]
+        return o.pack_w(Xs, Us)
+
+    def _fallback_u(self, t: float) -> np.ndarray:
+        if self._plan is None:
+            return self._hover_u()
+        t_prev, w_prev = self._plan
+        _, U = self.ocp.unpack(w_prev)
+        k = int(min(max((t - t_prev) / self.cfg.h, 0.0), self.ocp.N - 1))
+        u = U[k] if np.all(np.isfinite(U[k])) else self._hover_u()
+        return np.clip(u, self.cfg.u_lower, self.cfg.u_upper)
+
+    def _shift_active(self, t: float):
+        if self._plan is None:
+            return
+        s = int(round((t - self._plan[0]) / self.cfg.h))
+        if s <= 0:
+            return
+        N, nu = self.ocp.N, M.NU
+        s = min(s, N)
+        act = self._act.reshape(N, nu)
+        act[:-s] = act[s:].copy()
+        act[-s:] = act[-s - 1] if s < N else 0
+        g = self._lam[:N]
+        g[:-s] = g[s:].copy()
+        g[-s:] = 0.0
+
+    # the protocol ---------------------------------------------------------------------------------
+    def step(self, t: float, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, dict]:
+        t0 = time.perf_counter()
+        x = np.asarray(x, dtype=float).reshape(-1)
+        info = {"mode": self.mode, "solver": self.solver_name}
+        if x.shape != (M.NX,) or not np.all(np.isfinite(x)):
+            return self._fail(t, t0, "nonfinite", info)
+        P = self.parameters(t, reference)
+        guess = self._shifted(t) if (self.warm or self.solver_kind == "embedded") else None
+        if guess is None:
+            guess = self.ocp.initial_guess(x, self._hover_u())
+        if self.solver_kind == "embedded":
+            cold = self._plan is None
+            if not cold:
+                self._shift_active(t)
+            n_iter = self.rti_init_iterations if (cold and self.mode == "rti") else self.max_iter
+            try:
+                r = self.solver.solve(x, P, self.cfg, guess, self._act, self._lam,
+                                      max_iter=n_iter, tol=self.tol)  # fmt: skip
+            except Exception as e:  # never let a solver exception reach the actuators
+                return self._fail(t, t0, f"qp_failed: {e.__class__.__name__}", info)
+            # the cold start of RTI may stop before tol: a usable plan all the same
+            if cold and self.mode == "rti" and r["status"] == "max_iter":
+                r["status"], r["ok"] = "ok", bool(np.all(np.isfinite(r["w"])))
+            info.update(prep_ms=r["prep_ms"], feedback_ms=r["feedback_ms"],
+                        qp_iterations=r["qp_iterations"])  # fmt: skip
+            if r["ok"]:
+                self._act, self._lam = r["act"], r["lam"]
+        else:
+            r = self.solver.solve(x, P, self.cfg, guess)
+        w = r["w"][: self.ocp.nw]
+        info.update(iterations=r["iterations"], cost=r["cost"])
+        X, U = self.ocp.unpack(w)
+        if not r["ok"] or not np.all(np.isfinite(U[0])):
+            return self._fail(t, t0, r["status"] if not r["ok"] else "nonfinite", info)
+        self._plan = (t, w)
+        u = np.clip(U[0], self.cfg.u_lower, self.cfg.u_upper)
+        info.update(
+            status="ok", ok=True, solve_ms=(time.perf_counter() - t0) * 1e3,
+            predicted_x=X, predicted_u=U, predicted_t=t + self.ocp.node_times(self.cfg.h),
+        )  # fmt: skip
+        return u, info
+
+    def _fail(self, t, t0, status, info):
+        u = self._fallback_u(t)
+        info.update(status=status, ok=False, solve_ms=(time.perf_counter() - t0) * 1e3)
+        info.setdefault("iterations", 0)
+        info.setdefault("cost", math.nan)
+        return u, info
+
+
+# --------------------------------------------------------------------------------------------
+def stage_cost_numeric(x, u, x_ref, cfg: NMPCConfig):
+    """l(x, u) and l_nc(x) of eq. 16-19, vectorised over rows of x (n, 14), u (n, 4), x_ref
+    (n, 13)."""
+    x, u, x_ref = np.atleast_2d(x), np.atleast_2d(u), np.atleast_2d(x_ref)
+    qr, q = x_ref[:, 9:13], x[:, 9:13] * np.array([1.0, -1.0, -1.0, -1.0])
+    aw, ax, ay, az = qr.T
+    bw, bx, by, bz = q.T
+    q_err = np.stack([aw * bw - ax * bx - ay * by - az * bz,
+                      aw * bx + ax * bw + ay * bz - az * by,
+                      aw * by - ax * bz + ay * bw + az * bx,
+                      aw * bz + ax * by - ay * bx + az * bw], axis=1)  # fmt: skip
+    q_err[:, 0] -= 1.0
+    e = np.hstack([x_ref[:, :9] - x[:, :9], q_err])
+    lnc = e**2 @ np.asarray(cfg.Q, float)
+    du = u - np.asarray(cfg.u_s, float)
+    return lnc + du**2 @ np.asarray(cfg.R, float), lnc
+
+
+def closed_loop_cost(df, reference: Reference, cfg: NMPCConfig) -> float:
+    """Closed-loop cost of a simulated run, the same for every controller: the OCP's cost along
+    the plant trajectory, sum_i dt l(x_i, u_i) over the plant samples (inputs as applied) plus
+    mayer_factor * l_nc(x_end)."""
+    t = df["t_s"].to_numpy()
+    x = df[list(M.STATE_NAMES)].to_numpy()
+    u = df[list(M.INPUT_NAMES)].to_numpy()
+    ref = reference.states(t)
+    l, lnc = stage_cost_numeric(x, u, ref, cfg)
+    dt = np.diff(t)
+    return float(np.sum(dt * l[:-1]) + cfg.mayer_factor * lnc[-1])

@@ -1,0 +1,159 @@
+"""OCP and embedded SQP: the report's 3.3 sanity check (embedded converged == IPOPT), Radau close,
+exact QP solves, energy hooks (weight lowers energy use, epsilon constraint holds)."""
+
+import numpy as np
+import pytest
+
+from energympc import model as M
+from energympc.commands.bench import benchmark_case
+from energympc.errors import InputError
+from energympc.nmpc import NMPCController, stage_cost_numeric
+from energympc.ocp import MultipleShootingOCP, NMPCConfig, RadauOCP
+from energympc.parameters import load_params
+from energympc.solvers.ipopt import IpoptSolver
+
+
+@pytest.fixture(scope="module")
+def case():
+    x0, ref = benchmark_case()
+    return x0, ref, NMPCConfig.from_constraints(), load_params()
+
+
+@pytest.fixture(scope="module")
+def converged(case):
+    x0, ref, cfg, params = case
+    ctrl = NMPCController(cfg, solver="embedded", mode="converged", params=params, tol=1e-10,
+                          max_iter=300)  # fmt: skip
+    u, info = ctrl.step(0.0, x0, ref)
+    return ctrl, u, info
+
+
+def test_config_from_constraints_matches_report_case(case):
+    cfg = case[2]
+    assert cfg.nodes == 25 and cfg.horizon_s == 2.0 and cfg.rk4_substeps == 4
+    assert cfg.Q == (1, 1, 1, 1, 1, 1, 10, 10, 10, 10, 10, 10, 10) and cfg.mayer_factor == 10
+    with pytest.raises(InputError, match="R"):
+        cfg.replace(R=(1, 1, -1, 1))
+    with pytest.raises(InputError, match="unknown key"):
+        cfg.replace(nodez=3)
+
+
+def test_stage_cost_matches_report_equations(case):
+    """l = e'Qe + du'R du with q_err = q_ref o conj(q) - 1 (eq. 17-19): zero at the reference."""
+    x0, ref, cfg, _ = case
+    xr = ref.states([0.0])
+    x = np.concatenate([xr[0], [100.0]])
+    l, lnc = stage_cost_numeric(x, np.array(cfg.u_s), xr, cfg)
+    assert l[0] == pytest.approx(0.0) and lnc[0] == pytest.approx(0.0)
+    l, lnc = stage_cost_numeric(x0, np.array(cfg.u_s), xr, cfg)
+    # only attitude is off: q_err = conj(q) - 1 for q_ref = 1; pitch -30 deg
+    q = x0[9:13]
+    expected = 10 * ((q[0] - 1) ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    assert lnc[0] == pytest.approx(expected)
+
+
+def test_embedded_converged_equals_ipopt(case, converged):
+    """Report 3.3: first control within 1e-3, cost within 1e-4 relative."""
+    x0, ref, cfg, params = case
+    ctrl, u, info = converged
+    assert info["status"] == "ok"
+    o = ctrl.ocp
+    P = ctrl.parameters(0.0, ref)
+    r = IpoptSolver(o).solve(x0, P, cfg, o.initial_guess(x0, M.hover_trim(ctrl.pv)))
+    assert r["ok"]
+    _, U = o.unpack(r["w"])
+    assert np.max(np.abs(U[0] - u)) < 1e-3
+    assert abs(r["cost"] - info["cost"]) / info["cost"] < 1e-4
+    # physically sensible: pitch back up (dP saturated), more than hover throttle
+    assert u[1] > 0.9 and u[2] > M.hover_trim(ctrl.pv)[2]
+
+
+def test_radau_close_to_multiple_shooting(case, converged):
+    x0, ref, cfg, params = case
+    _, _, info = converged
+    rc = cfg.replace(transcription="radau", nodes=6, radau_degree=4)
+    ro = RadauOCP(rc)
+    pv = M.param_vector(params)
+    P = ro.layout.pack(rc, pv, ref.states(ro.ref_times(rc.h)), rc.h)
+    r = IpoptSolver(ro).solve(x0, P, rc, ro.initial_guess(x0, M.hover_trim(pv)))
+    assert r["ok"]
+    X, U = ro.unpack(r["w"])
+    Xe = info["predicted_x"]
+    t_ms, t_r = np.arange(26) * cfg.h, np.arange(7) * rc.h
+    pos = np.column_stack([np.interp(t_r, t_ms, Xe[:, i]) for i in range(6, 9)])
+    # coarser input grid (6 x 0.33 s): close, not equal (measured: 0.18 m, du0 0.34)
+    assert np.max(np.abs(X[:, 6:9] - pos)) < 0.3
+    assert np.max(np.abs(X[-1, 6:9] - Xe[-1, 6:9])) < 0.1
+
+
+def test_qp_step_is_exact_newton_for_linear_quadratic_limit(case):
+    """Two RTI steps from the converged solution do not move it (it is a fixed point)."""
+    x0, ref, cfg, params = case
+    ctrl = NMPCController(cfg, solver="embedded", mode="converged", params=params, tol=1e-10)
+    ctrl.step(0.0, x0, ref)
+    w = ctrl._plan[1]
+    P = ctrl.parameters(0.0, ref)
+    r = ctrl.solver.solve(x0, P, cfg, w, ctrl._act, ctrl._lam, max_iter=1)
+    assert r["ok"] and r["step"] < 1e-6
+
+
+def test_energy_weight_lowers_predicted_energy(case):
+    x0, ref, cfg, params = case
+    used = []
+    for w in (0.0, 0.5):
+        c = cfg.replace(w_track=1 - w, w_energy=w, energy_measure="charge_mah")
+        ctrl = NMPCController(c, solver="embedded", mode="converged", params=params)
+        _, info = ctrl.step(0.0, x0, ref)
+        assert info["status"] == "ok"
+        _, E = ctrl.solver.evaluate(ctrl.parameters(0.0, ref), ctrl._plan[1])
+        used.append(E)
+    assert used[1] < used[0] - 0.1  # mAh over the 2 s horizon
+
+
+def test_epsilon_constraint_respected(case):
+    x0, ref, cfg, params = case
+    ctrl = NMPCController(cfg, solver="embedded", mode="converged", params=params)
+    ctrl.step(0.0, x0, ref)
+    _, free = ctrl.solver.evaluate(ctrl.parameters(0.0, ref), ctrl._plan[1])
+    eps = free - 1.0  # 1 mAh less than the unconstrained plan: feasible (hover needs less)
+    ctrl.update_tuning(energy_eps=eps)
+    ctrl.reset(None)
+    _, info = ctrl.step(0.0, x0, ref)
+    assert info["status"] == "ok"
+    _, E = ctrl.solver.evaluate(ctrl.parameters(0.0, ref), ctrl._plan[1])
+    assert E <= eps + 1e-6
+    # same for IPOPT on the same NLP
+    o = ctrl.ocp
+    r = IpoptSolver(o).solve(x0, ctrl.parameters(0.0, ref), ctrl.cfg,
+                             o.initial_guess(x0, M.hover_trim(ctrl.pv)))  # fmt: skip
+    assert r["ok"]
+    _, E_ip = ctrl.solver.evaluate(ctrl.parameters(0.0, ref), r["w"][: o.nw])
+    assert E_ip <= eps + 1e-5
+
+
+def test_runtime_parameters_need_no_rebuild(case):
+    x0, ref, cfg, params = case
+    ctrl = NMPCController(cfg, solver="embedded", mode="rti", params=params)
+    solver = ctrl.solver
+    ctrl.update_tuning(horizon_s=1.5, R=(2, 2, 2, 2), w_energy=0.1, u_upper=(1, 1, 0.9, 1))
+    assert ctrl.solver is solver
+    u, info = ctrl.step(0.0, x0, ref)
+    assert info["status"] == "ok" and u[2] <= 0.9 + 1e-12
+    ip = NMPCController(cfg.replace(nodes=5), solver="ipopt", params=params)  # rebuild check
+    nlp = ip.solver.nlp
+    ip.update_tuning(mayer_factor=5.0)
+    assert ip.solver.nlp is nlp
+    ip.update_tuning(nodes=6)
+    assert ip.solver.nlp is not nlp and ip.ocp.N == 6
+
+
+def test_multiple_shooting_layout_roundtrip(case):
+    cfg = case[2]
+    o = MultipleShootingOCP(cfg.replace(nodes=5))
+    X, U = (
+        np.random.default_rng(0).normal(size=(6, 14)),
+        np.random.default_rng(1).normal(size=(5, 4)),
+    )
+    X2, U2 = o.unpack(o.pack_w(X, U))
+    assert np.array_equal(X, X2) and np.array_equal(U, U2)
+    assert np.array_equal(o.pack_w(X, U)[o.iu(2)], U[2])
