@@ -94,3 +94,49 @@ def test_slider_works_in_headless_chromium(run, tmp_path):
         assert f"t = {t:.3f} s" in out.stdout
         assert "prediction drawn in the top view: 26 points" in out.stdout
     assert "mode nmpc" in outs[10] and "mode fallback" in outs[35]
+
+
+# ---- energympc run: reference CSV validation and the --json contract ---------------------------
+def _cli(*args, timeout=300):
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "energympc.cli", "run", *args],
+                          capture_output=True, text=True, timeout=timeout)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("t,x,y,z,yaw\n0,0,0,-1,0\n1,0,0,0.4,0\n", "column 'z' row 3: reference below ground"),
+        ("t,x,y,yaw\n0,0,0,0\n1,0,0,0\n", "missing column 'z'"),
+        ("t,x,y,z,yaw\n0,0,0,-1,0\n1,abc,0,-1,0\n", "column 'x' row 3: expected a number"),
+        ("t,x,y,z,yaw\n0,0,0,-1,0\n0,0,0,-1,0\n", "column 't' row 3: times must increase"),
+    ],
+)
+def test_run_refuses_bad_reference_csv_in_one_line(tmp_path, capsys, text, needle):
+    from energympc.cli import main
+
+    f = tmp_path / "ref.csv"
+    f.write_text(text)
+    assert main(["run", "--reference", str(f), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(f) in err and needle in err
+    assert not (tmp_path / "out").exists()  # nothing half-written
+
+
+def test_run_json_contract_with_injected_failures(tmp_path):
+    f = tmp_path / "ref.csv"
+    f.write_text("t,x,y,z,yaw_deg\n0,0,0,-1,0\n1.0,0.5,0,-1.2,20\n2.0,0.5,0,-1.2,20\n")
+    out = _cli("--reference", str(f), "--duration", "2.5", "--inject-fail-every", "40",
+               "--w-energy", "0.3", "--out", str(tmp_path / "out"), "--json")  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    for k in ("tracking_rms_m", "charge_used_mah", "soc_final_pct", "fallback_events",
+              "deadline_misses", "solve_ms_median", "solve_ms_p99"):  # fmt: skip
+        assert k in d
+    assert len(d["fallback_events"]) >= 2
+    e = d["fallback_events"][0]
+    assert "injected_solver_failure" in e["reason"] and e["duration_s"] > 0 and e["t_s"] > 0
+    assert d["final_position_error_m"] < 0.1 and d["commands_finite"]
+    for name in ("run.csv", "controls.csv", "metrics.json", "events.json", "report.html"):
+        assert (tmp_path / "out" / name).exists()
