@@ -46,9 +46,10 @@ def add_arguments(p) -> None:
     g.add_argument(
         "--w-energy",
         type=_fraction,
-        default=0.0,
+        default=0.3,
         metavar="W",
-        help="energy weight w of J = (1-w) J_track/s_t + w J_energy/s_e (default 0)",
+        help="energy weight w of J = (1-w) J_track/s_t + w J_energy/s_e (default 0.3; "
+        "0 = tracking only)",
     )
     g.add_argument(
         "--eps",
