@@ -167,11 +167,36 @@ def _run_pool(fn, pending, workers, collect):
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+_SESSIONS: dict[tuple, object] = {}
+
+
+@contextmanager
+def executor_session(executor: str, workers: int | None = None):
+    """Keep one dask cluster/client open for every :func:`run_tasks` call inside the block (a
+    study calls it several times: anchors, then the sweep); a no-op for the other executors."""
+    spec = parse_executor(executor)
+    workers = workers or default_workers()
+    key = (spec, workers)
+    if spec.kind not in ("dask-local", "dask") or key in _SESSIONS:
+        yield
+        return
+    with _dask_client(spec, workers) as client:
+        _SESSIONS[key] = client
+        try:
+            yield
+        finally:
+            _SESSIONS.pop(key, None)
+
+
 @contextmanager
 def _dask_client(spec: ExecutorSpec, workers: int):
-    """A connected dask client for the dask executors (None otherwise); closed on exit."""
+    """A connected dask client for the dask executors (None otherwise); closed on exit unless
+    it belongs to an enclosing :func:`executor_session`."""
     if spec.kind not in ("dask-local", "dask"):
         yield None
+        return
+    if (spec, workers) in _SESSIONS:
+        yield _SESSIONS[(spec, workers)]
         return
     try:
         import logging

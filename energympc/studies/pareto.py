@@ -339,7 +339,7 @@ def run_study(
        point to the energy-heavy anchor: ``points`` weights evenly spaced in the normalised
        weight (or energy caps evenly spaced between the anchors' horizon use).
     """
-    from .executors import parse_executor, run_tasks
+    from .executors import executor_session, parse_executor
     from .store import ResultStore
 
     spec.validate()
@@ -357,6 +357,22 @@ def run_study(
     _controller(base, params)
     common = dict(executor=executor, workers=workers, store=store, progress=progress,
                   on_result=on_result)  # fmt: skip
+    with executor_session(executor, workers):
+        track, heavy, scales, rows, n_anchor_runs = _sweep(spec, base, params, common)
+    df = pd.DataFrame(rows)
+    summary = summarise_front(df, spec)
+    summary["scales"] = scales
+    summary["anchors"] = {"tracking_only": _brief(track), "energy_heavy": _brief(heavy)}
+    summary["n_runs_total"] = len(df) + n_anchor_runs
+    summary["wall_s"] = time.perf_counter() - t0
+    summary["study_id"] = store.study_id if store else None
+    return df, summary
+
+
+def _sweep(spec: StudySpec, base: dict, params, common: dict):
+    """Anchors then sweep (see :func:`run_study`)."""
+    from .executors import run_tasks
+
     (track,) = _ok(run_tasks(run_point, [{**base, "task_id": "p000", "kind": "sweep",
                                           "weight": 0.0}], desc="anchor", **common))  # fmt: skip
     prov = provisional_scales(track, spec, params)
@@ -367,7 +383,7 @@ def run_study(
         # heaviest first, one batch per round of workers: stop at the first usable batch
         from .executors import default_workers
 
-        batch = max(1, min(workers or default_workers(), len(cands)))
+        batch = max(1, min(common["workers"] or default_workers(), len(cands)))
         heavy = None
         for k in range(0, len(cands), batch):
             got = _ok(run_tasks(run_point, cands[k : k + batch], desc="anchors", **common))
@@ -401,16 +417,9 @@ def run_study(
         else:
             t["weight"] = 0.0
             t["eps"] = epsilon_value(i, len(sweep), scales)
-        tasks.append(t)  # fmt: skip
+        tasks.append(t)
     rows = [track] + _ok(run_tasks(run_point, tasks, desc=spec.manoeuvre, **common))
-    df = pd.DataFrame(rows)
-    summary = summarise_front(df, spec)
-    summary["scales"] = scales
-    summary["anchors"] = {"tracking_only": _brief(track), "energy_heavy": _brief(heavy)}
-    summary["n_runs_total"] = len(df) + n_anchor_runs
-    summary["wall_s"] = time.perf_counter() - t0
-    summary["study_id"] = store.study_id if store else None
-    return df, summary
+    return track, heavy, scales, rows, n_anchor_runs
 
 
 def epsilon_value(i: int, n: int, scales: dict) -> float | None:
