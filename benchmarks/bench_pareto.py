@@ -1,8 +1,9 @@
 """Wall time of a Pareto front (issue 5 item 2): 15 closed-loop runs of a 5 s manoeuvre on the
 embedded energy-aware NMPC, plus the anchors, on a process pool of ``--workers`` (2 = the target
 machine). Each study starts from an empty result store (no resume); the solver library comes from
-the codegen cache, as it does for a user after the first run (``--cold`` clears the cache first
-to include the C build).
+the codegen cache, as it does for a user after the first run (``--cold`` points
+``$ENERGYMPC_CACHE`` at an empty temporary folder first, so that the C build is included; the
+user's cache is not touched).
 
     python benchmarks/bench_pareto.py [--manoeuvre relocate_2m] [--points 15] [--workers 2]
         [--serial] [--figure DIR] [--json]
@@ -39,17 +40,18 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=15)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--serial", action="store_true", help="also run it serially")
-    ap.add_argument("--cold", action="store_true", help="clear the codegen cache first")
+    ap.add_argument("--cold", action="store_true", help="include the C build (empty cache)")
     ap.add_argument("--figure", metavar="DIR", help="write CSV/PNG/markdown of the front here")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
 
+    cold_dir = None
+    if a.cold:
+        cold_dir = tempfile.mkdtemp(prefix="energympc-cold-")
+        os.environ["ENERGYMPC_CACHE"] = cold_dir
     t_import = time.perf_counter()
-    from energympc import codegen
     from energympc.studies.pareto import solver_name
 
-    if a.cold:
-        shutil.rmtree(codegen.cache_dir(), ignore_errors=True)
     t_import = time.perf_counter() - t_import
     df, summary, wall = _study(a.manoeuvre, a.points, "local", a.workers)
     n_runs = len(df) + sum(1 for k in summary["anchors"] if k != "tracking_only")
@@ -71,6 +73,9 @@ def main(argv=None) -> int:
     from energympc.studies.pareto import StudySpec
 
     res["solver"] = solver_name(StudySpec(a.manoeuvre))
+    res["cold_cache"] = bool(a.cold)
+    if cold_dir:
+        shutil.rmtree(cold_dir, ignore_errors=True)
     if a.serial:
         _, _, wall_serial = _study(a.manoeuvre, a.points, "serial", 1)
         res["serial_wall_s"] = wall_serial
