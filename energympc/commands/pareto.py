@@ -5,7 +5,7 @@ then ``--points`` closed-loop runs sweep the energy weight (``--method weights``
 over the horizon (``--method epsilon``). Writes, under ``--out``, ``<id>_runs.csv`` (one row per
 run), ``<id>_front.png``, ``<id>_summary.md`` and ``summary.json``; the runs themselves are stored
 as they finish under ``<out>/<study-id>/`` so that an interrupted study resumes where it stopped.
-A sweep file (``--sweep studies/relocate.yaml``) holds the same settings; flags override it.
+A sweep file (``--sweep studies/relocate_climb.yaml``) holds the same settings; flags override it.
 """
 
 from __future__ import annotations

@@ -154,8 +154,24 @@ def _mp_context():
     return mp.get_context("fork" if "fork" in methods else "spawn")
 
 
+def _die_with_parent() -> None:
+    """Pool worker initialiser: on Linux, ask for SIGTERM when the parent dies, so that a study
+    killed with SIGKILL leaves no orphaned workers behind."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+            if os.getppid() == 1:  # the parent already died before prctl took effect
+                os._exit(1)
+        except OSError:
+            pass
+
+
 def _run_pool(fn, pending, workers, collect):
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context())
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context(),
+                               initializer=_die_with_parent)  # fmt: skip
     try:
         running = {pool.submit(_safe_call, fn, t) for t in pending}
         while running:
