@@ -65,6 +65,12 @@ class SupervisorConfig:
     plan_consistency_m: float = 0.15
     plan_max_tilt_deg: float = 80.0
     bound_tol: float = 1e-6
+    # Offset-free action: a slow integrator of the position error shifts the reference the NMPC
+    # tracks (wind and mass errors otherwise leave a steady offset: the NMPC's model has
+    # neither). Runs only while the NMPC flies a set point near it (no windup in transients).
+    integral_gain_per_s: float = 1.0
+    integral_zone_m: float = 0.4
+    integral_max_m: float = 0.5
     # reference safety
     min_altitude_m: float = 0.2  # below-ground references are clamped to z <= -min_altitude
     battery_reserve_pct: float | None = None
@@ -115,6 +121,7 @@ class _State:
     landing_end_s: float = math.inf
     clamped: bool = False
     initialised: bool = False
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # reference shift [m]
 
 
 class Supervisor:
@@ -208,6 +215,19 @@ class Supervisor:
             s.notes.append({"t_s": t, "event": "reference_below_ground_clamped", "z_ref_m": z_ref})
         s.clamped = below
         return _Clamped(reference, -cfg.min_altitude_m)
+
+    def _integrate(self, t: float, x: np.ndarray, ref: Reference) -> None:
+        """offset += k_i (p_ref - p) T near a set point (conditional integration)."""
+        cfg = self.cfg
+        r = ref.states(np.atleast_1d(t))[0]
+        e = r[6:9] - x[6:9]
+        if (
+            np.linalg.norm(e) < cfg.integral_zone_m
+            and np.linalg.norm(x[0:3]) < 0.5
+            and np.linalg.norm(r[0:3]) < 0.05
+        ):
+            step = cfg.integral_gain_per_s * e * cfg.control_period_s
+            self.s.offset = np.clip(self.s.offset + step, -cfg.integral_max_m, cfg.integral_max_m)
 
     def _start_landing(self, t: float, x: np.ndarray, soc_pred: float) -> None:
         cfg, s = self.cfg, self.s
@@ -322,8 +342,9 @@ class Supervisor:
                 t_hat, x_hat = self.comp.predict(t, x)
             else:
                 t_hat, x_hat = t, x
+            ref_n = ref if not np.any(s.offset) else _Shifted(ref, s.offset.copy())
             w0 = self.clock()
-            u_p, info_p = self.primary.step(t_hat, x_hat, ref)
+            u_p, info_p = self.primary.step(t_hat, x_hat, ref_n)
             info_p = dict(info_p or {})
             injected = float(info_p.get("injected_latency_ms", 0.0))
             elapsed_ms = (self.clock() - w0) * 1e3 + injected
@@ -337,6 +358,7 @@ class Supervisor:
                     soc_pred = x[ISOC]
                 if min(soc_pred, x[ISOC]) < cfg.battery_reserve_pct:
                     self._start_landing(t, x, soc_pred)
+                    s.offset[:] = 0.0
                     ref = s.landing
         faults = est_faults + p_faults
 
@@ -380,6 +402,8 @@ class Supervisor:
         latency_ms = min(latency_ms, cfg.control_period_s * 1e3)
         self.comp.record(t, u, latency_ms * 1e-3)
 
+        if s.mode == NMPC and not faults and s.landing is None and cfg.integral_gain_per_s > 0:
+            self._integrate(t, x, ref)
         if "nonfinite_state" not in est_faults:
             s.last_good_t = t
             s.last_x = x.copy()
@@ -399,6 +423,7 @@ class Supervisor:
             "latency_s": latency_ms * 1e-3,
             "deadline_miss": "deadline_miss" in p_faults,
             "injected_latency_ms": injected,
+            "ref_offset_m": s.offset.copy(),
             "nmpc_status": str(info_p.get("status", "skipped")) if info_p else "skipped",
             "iterations": info_p.get("iterations", np.nan),
             "cost": info_p.get("cost", np.nan),
@@ -409,6 +434,18 @@ class Supervisor:
         if info_f:
             info["fallback_status"] = str(info_f.get("status", "ok"))
         return u, info
+
+
+class _Shifted(Reference):
+    """``inner`` with positions shifted by ``offset_m`` (NED) at every time."""
+
+    def __init__(self, inner: Reference, offset_m: np.ndarray):
+        self.inner, self.offset_m = inner, offset_m
+
+    def states(self, t) -> np.ndarray:
+        out = self.inner.states(t)
+        out[:, 6:9] += self.offset_m
+        return out
 
 
 class _Clamped(Reference):

@@ -189,3 +189,22 @@ def test_preflight_initialisation_is_one_untimed_solve_before_the_first_period()
     sup2 = Supervisor(nmpc2, CascadedPID(P), P, C, cfg, clock=clock2)
     res2 = simulate(sup2, HOVER, 0.2, P)
     assert modes(res2)[0] == FALLBACK and sup2.deadline_misses == 1
+
+
+def test_offset_free_integrator_removes_the_steady_offset_of_wind_and_mass_errors():
+    from energympc.mismatch import Mismatch
+    from energympc.simulation import Wind
+    from energympc.supervisor import build_nmpc, build_supervised
+
+    nmpc = build_nmpc(P, C)
+    plant = Mismatch.scaled(mass=1.2).apply(P)  # 20 % heavier than the NMPC's model
+    final = {}
+    for k in (0.0, 1.0):
+        cfg = SupervisorConfig(integral_gain_per_s=k)
+        sup = build_supervised(P, C, nmpc, config=cfg, clock=Clock())
+        res = simulate(sup, HOVER, 6.0, P, plant_params=plant, wind=Wind(4.0, 90.0, 0.0))
+        final[k] = res.metrics["final_position_error_m"]
+        offset = res.steps[-1]["ref_offset_m"]
+    assert final[0.0] > 0.08  # the NMPC alone sags and drifts downwind
+    assert final[1.0] < 0.02
+    assert offset[2] < -0.03 and offset[1] > 0.02  # reference raised and moved upwind

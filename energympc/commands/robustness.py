@@ -49,6 +49,13 @@ def add_arguments(p) -> None:
         help="end within this distance of the reference (default 0.3 m)",
     )
     p.add_argument(
+        "--integral-gain",
+        type=nonneg_float,
+        default=1.0,
+        metavar="K",
+        help="supervisor's offset-free reference integrator [1/s] (default 1; 0 disables)",
+    )
+    p.add_argument(
         "--clock",
         choices=("cpu", "wall"),
         default="cpu",
@@ -88,11 +95,13 @@ def run(args) -> int:
     sup = "nosup" if args.no_supervisor else "sup"
     study_id = check_study_id(
         args.study_id
-        or f"robust-{args.manoeuvre}-{sup}-w{args.w_energy:g}-wind{args.wind_max:g}-{args.clock}"
+        or f"robust-{args.manoeuvre}-{sup}-w{args.w_energy:g}-i{args.integral_gain:g}"
+        f"-wind{args.wind_max:g}-{args.clock}"
         f"-s{args.seed}"
     )
     extra = {
         "clock": args.clock,
+        "integral_gain_per_s": args.integral_gain,
         "wind_max_mps": args.wind_max,
         "gust_max_mps": args.gust_max,
         "success_m": args.success_m,

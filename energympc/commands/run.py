@@ -132,6 +132,13 @@ def add_arguments(p) -> None:
         help="solve deadline as a fraction of the control period (default 0.8)",
     )
     g.add_argument(
+        "--integral-gain",
+        type=nonneg_float,
+        default=1.0,
+        metavar="K",
+        help="offset-free reference integrator gain [1/s] (default 1; 0 disables)",
+    )
+    g.add_argument(
         "--clock",
         choices=("wall", "cpu"),
         default="wall",
@@ -343,6 +350,7 @@ def run(args) -> int:
         min_altitude_m=args.min_altitude,
         battery_reserve_pct=args.battery_reserve,
         clock=args.clock,
+        integral_gain_per_s=args.integral_gain,
     )
     if args.no_supervisor:
         from ..delay import DelayCompensated

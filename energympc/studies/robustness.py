@@ -55,7 +55,7 @@ def _controller(task: dict, params, constraints):
 
     key = (task["setting"], task.get("solver", "embedded"), task.get("mode", "rti"),
            bool(task.get("supervisor", True)), float(task.get("w_energy", 0.0)),
-           task.get("clock", "cpu"))  # fmt: skip
+           task.get("clock", "cpu"), float(task.get("integral_gain_per_s", 1.0)))  # fmt: skip
     if key not in _CACHE:
         from ..commands.run import normalised_tuning
         from ..manoeuvres import get_manoeuvre
@@ -69,7 +69,13 @@ def _controller(task: dict, params, constraints):
         nmpc.update_tuning(**tuning)
         if task.get("supervisor", True):
             ctrl = build_supervised(
-                params, constraints, nmpc, config=SupervisorConfig(clock=task.get("clock", "cpu"))
+                params,
+                constraints,
+                nmpc,
+                config=SupervisorConfig(
+                    clock=task.get("clock", "cpu"),
+                    integral_gain_per_s=float(task.get("integral_gain_per_s", 1.0)),
+                ),
             )
         else:
             from ..delay import DelayCompensated
