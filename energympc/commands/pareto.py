@@ -143,7 +143,10 @@ def bound_comparison(spec, df, params) -> dict:
         use = df.loc[ok, "charge_mah"]
         out["ratio_to_bound"] = float(use.iloc[0] / b["charge_mah"])
         out["min_ratio_to_bound"] = float(use.min() / b["charge_mah"])
-        out["bound_below_all_reached_runs"] = bool((use > b["charge_mah"]).all())
+        out["bound_below_all_reached_runs"] = bool(
+            (use > b["charge_mah"]).all() and (df.loc[ok, "energy_wh"] > b["energy_wh"]).all()
+        )
+        out["energy_ratio_to_bound"] = float(df.loc[ok, "energy_wh"].iloc[0] / b["energy_wh"])
         above = df.loc[ok, "charge_mah_above_hover"]
         hb = b["charge_mah_above_hover"]
         # Above hover the bound is ~0 or below (Jensen): the ratio is then not finite and the
