@@ -151,6 +151,9 @@ def test_bad_sweep_yaml_is_an_input_error(tmp_path, capsys):
     bad.write_text("manoeuvres: [relocate_2m]\nweights: [0.1, 0.05, 0.2]\n")
     assert main(["pareto", "--sweep", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "key 'weights'" in capsys.readouterr().err
+    bad.write_text("manoeuvres: [relocate_2m]\nnmpc: {horizon: 2}\n")
+    assert main(["pareto", "--sweep", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "key 'nmpc'" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

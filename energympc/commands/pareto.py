@@ -55,6 +55,19 @@ def load_sweep(path: str) -> dict:
     for k in data:
         if k not in SWEEP_KEYS:
             raise InputError(f"{path}: unknown key '{k}'; expected one of {sorted(SWEEP_KEYS)}")
+    nm = data.get("nmpc")
+    if nm is not None:
+        import dataclasses
+
+        from ..ocp import NMPCConfig
+
+        fields = {f.name for f in dataclasses.fields(NMPCConfig)}
+        bad = [k for k in (nm if isinstance(nm, dict) else [None]) if k not in fields]
+        if bad:
+            raise InputError(
+                f"{path}: key 'nmpc': expected a mapping of NMPCConfig fields, got "
+                f"{bad[0]!r} (e.g. horizon_s, Q, R, soc_reserve_pct)"
+            )
     m = data.get("manoeuvres")
     if m is not None and (not isinstance(m, list) or not all(isinstance(x, str) for x in m)):
         raise InputError(f"{path}: key 'manoeuvres': expected a list of manoeuvre ids")
