@@ -129,11 +129,13 @@ class NMPCController:
             return w_prev  # collocation: previous solution as is
         o, h = self.ocp, self.cfg.h
         X, U = o.unpack(w_prev)
-        tau = np.clip(t - t_prev + np.arange(o.N + 1) * h, 0.0, o.N * h)
-        grid = np.arange(o.N + 1) * h
-        Xs = np.column_stack([np.interp(tau, grid, X[:, i]) for i in range(M.NX)])
+        # node k of the new plan is at t + k h = t_prev + (s + k) h with s = (t - t_prev) / h
+        pos = np.clip((t - t_prev) / h + np.arange(o.N + 1), 0.0, o.N)
+        i0 = np.minimum(pos.astype(int), o.N - 1)
+        f = (pos - i0)[:, None]
+        Xs = X[i0] * (1.0 - f) + X[i0 + 1] * f
         Xs[:, M.IQ] /= np.linalg.norm(Xs[:, M.IQ], axis=1, keepdims=True)
-        Us = U[np.minimum((tau[:-1] / h + 1e-9).astype(int), o.N - 1)]
+        Us = U[np.minimum((pos[:-1] + 1e-9).astype(int), o.N - 1)]
         return o.pack_w(Xs, Us)
 
     def _fallback_u(self, t: float) -> np.ndarray:
@@ -178,7 +180,8 @@ class NMPCController:
             n_iter = self.rti_init_iterations if (cold and self.mode == "rti") else self.max_iter
             try:
                 r = self.solver.solve(x, P, self.cfg, guess, self._act, self._lam,
-                                      max_iter=n_iter, tol=self.tol)  # fmt: skip
+                                      max_iter=n_iter, tol=self.tol,
+                                      exact=self.mode == "converged")  # fmt: skip
             except Exception as e:  # never let a solver exception reach the actuators
                 return self._fail(t, t0, f"qp_failed: {e.__class__.__name__}", info)
             # the cold start of RTI may stop before tol: a usable plan all the same

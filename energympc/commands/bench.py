@@ -2,11 +2,12 @@
 
 Case: x0 at (0, 0, -1) m at rest, pitched -30 deg; reference: same position, upright, at rest;
 H = 2 s, N = 25, RK4 with 4 substeps, Q, R, mayer 10, u_s from constraints.yaml; closed loop at
-50 Hz for 3 s on the simulator (200 Hz plant, identified 28 ms delay) with IPOPT cold, IPOPT warm,
-the embedded SQP converged and the embedded RTI; then an RTI horizon sweep N in {10, 25, 50, 100}
-(H = 2 s). Closed-loop cost, the same for every solver: sum over plant samples of dt * l(x, u)
-plus mayer_factor * l_nc(x_end) (energympc.nmpc.closed_loop_cost). Times are wall times of the
-controller's step (Python included), measured side by side on this machine.
+50 Hz for 3 s on the simulator (200 Hz plant, identified 28 ms delay) with IPOPT warm,
+the embedded SQP converged and the embedded RTI (IPOPT cold: solves timed at every 10th state of
+the warm loop, or a full closed loop with ``--full``); then an RTI horizon sweep N in
+{10, 25, 50, 100} (H = 2 s). Closed-loop cost, the same for every solver: sum over plant samples
+of dt * l(x, u) plus mayer_factor * l_nc(x_end) (energympc.nmpc.closed_loop_cost). Times are wall
+times of the controller's step (Python included), measured side by side on this machine.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import time
 
 import numpy as np
 
+from ..model import STATE_NAMES
 from ._common import positive_float, print_json
 
 HELP = "benchmark the NMPC solvers (IPOPT vs embedded RTI) on the report's -30 deg recovery"
@@ -26,6 +28,9 @@ def add_arguments(p):
     p.add_argument("--quick", action="store_true", help="short smoke run (CI): 1 s loops")
     p.add_argument("--duration", type=positive_float, default=None, help="closed-loop seconds")
     p.add_argument("--emit-c", metavar="DIR", help="also write the embedded solver's C sources")
+    p.add_argument("--full", action="store_true",
+                   help="also run IPOPT cold as a full closed loop (default: cold solves timed "
+                        "at every 10th state of the warm IPOPT loop; ~1.5 min more)")  # fmt: skip
 
 
 def benchmark_case():
@@ -132,10 +137,28 @@ def closed_loop(ctrl, params, x0, reference, duration, cfg) -> dict:
     if prep:
         out["prep_median_ms"] = float(np.median(prep))
         out["feedback_median_ms"] = float(np.median(fb))
-    return out
+    return out, res
 
 
-def run_bench(quick: bool = False, duration: float | None = None) -> dict:
+def cold_samples(cfg, params, sim, reference, every: int = 10) -> dict:
+    """IPOPT cold (hover guess every solve) at every ``every``-th control step's state of a
+    closed-loop run: its solve time without paying for a whole cold closed loop."""
+    from ..nmpc import NMPCController
+
+    ctrl = NMPCController(cfg, solver="ipopt", warm=False, params=params)
+    df = sim.df
+    ms, its = [], []
+    for t in sim.controls["t_s"].to_numpy()[::every]:
+        i = int(np.argmin(np.abs(df["t_s"].to_numpy() - t)))
+        x = df.iloc[i][list(STATE_NAMES)]
+        _, info = ctrl.step(float(t), x.to_numpy(dtype=float), reference)
+        ms.append(info["solve_ms"])
+        its.append(info["iterations"])
+    return {"solves": len(ms), "median_ms": float(np.median(ms)), "max_ms": float(np.max(ms)),
+            "median_iterations": float(np.median(its))}  # fmt: skip
+
+
+def run_bench(quick: bool = False, duration: float | None = None, full: bool = False) -> dict:
     from ..nmpc import NMPCConfig, NMPCController
     from ..parameters import load_params
 
@@ -150,17 +173,23 @@ def run_bench(quick: bool = False, duration: float | None = None) -> dict:
     variants = [("ipopt_warm", "ipopt", "converged", True),
                 ("embedded_converged", "embedded", "converged", True),
                 ("embedded_rti", "embedded", "rti", True)]  # fmt: skip
-    if not quick:
+    if full:
         variants.insert(0, ("ipopt_cold", "ipopt", "converged", False))
+    sims = {}
     for key, solver, mode, warm in variants:
         ctrl = NMPCController(cfg, solver=solver, mode=mode, warm=warm, params=params)
-        runs[key] = closed_loop(ctrl, params, x0, ref, T, cfg)
+        runs[key], sims[key] = closed_loop(ctrl, params, x0, ref, T, cfg)
     result["closed_loop"] = runs
+    if not full:
+        result["ipopt_cold_sampled"] = cold_samples(cfg, params, sims["ipopt_warm"], ref,
+                                                    every=10 if not quick else 25)  # fmt: skip
     rti, ipw = runs["embedded_rti"], runs["ipopt_warm"]
     result.update(
         solver=rti["solver"],
         ipopt_median_ms=ipw["median_ms"],
-        ipopt_cold_median_ms=runs.get("ipopt_cold", {}).get("median_ms"),
+        ipopt_cold_median_ms=runs["ipopt_cold"]["median_ms"]
+        if full
+        else result["ipopt_cold_sampled"]["median_ms"],
         embedded_rti_median_ms=rti["median_ms"],
         embedded_rti_p99_ms=rti["p99_ms"],
         embedded_rti_p99_ms_after_first=rti["p99_ms_after_first"],
@@ -174,7 +203,7 @@ def run_bench(quick: bool = False, duration: float | None = None) -> dict:
     scaling = {}
     for n in (10, 25) if quick else SWEEP:
         ctrl = NMPCController(cfg.replace(nodes=n), solver="embedded", mode="rti", params=params)
-        r = closed_loop(ctrl, params, x0, ref, T, cfg.replace(nodes=n))
+        r, _ = closed_loop(ctrl, params, x0, ref, T, cfg.replace(nodes=n))
         scaling[str(n)] = r["median_ms"]
     result["horizon_scaling"] = scaling
     if "100" in scaling:
@@ -193,6 +222,12 @@ def format_table(r: dict) -> str:
                      f"{v['recovery_time_s']:>12.2f}{v['failures']:>7d}")  # fmt: skip
     lines += [
         "",
+        f"IPOPT cold (median): {r['ipopt_cold_median_ms']:.1f} ms"
+        + (
+            ""
+            if "ipopt_cold_sampled" not in r
+            else f" ({r['ipopt_cold_sampled']['solves']} cold solves on the warm loop's states)"
+        ),
         f"speedup RTI vs IPOPT (warm, median): {r['speedup_rti_vs_ipopt']:.0f}x; closed-loop "
         f"cost gap RTI vs IPOPT: {100 * r['closed_loop_cost_gap']:+.2f}%",
         f"RTI phases (median): preparation {r['embedded_rti_prep_median_ms']:.3f} ms, feedback "
@@ -219,7 +254,7 @@ def run(args) -> int:
         for path in export_c(args.emit_c):
             if not args.json:
                 print(f"wrote {path}")
-    r = run_bench(quick=args.quick, duration=args.duration)
+    r = run_bench(quick=args.quick, duration=args.duration, full=args.full)
     if args.json:
         print_json(r)
     else:

@@ -162,7 +162,7 @@ class EmbeddedSolver:
         lam_e = float(self.lib.lam[self.ocp.N])
         return np.array(self._hdyn(X[:-1].T, U.T, self.lib.costates(), lam_e, P))
 
-    def solve(self, x0, P, cfg, w, act=None, lam=None, *, max_iter=1, tol=1e-8):
+    def solve(self, x0, P, cfg, w, act=None, lam=None, *, max_iter=1, tol=1e-8, exact=True):
         """SQP from guess ``w``: ``max_iter == 1`` is one real-time iteration (full Gauss-Newton
         step). Otherwise iterate with a backtracking line search on the L1 merit function
         J + sigma ||defects||_1 + soft-constraint penalty until the full step is below ``tol``;
@@ -183,7 +183,8 @@ class EmbeddedSolver:
         np.copyto(L.x0, x0)
         np.copyto(L.w, w)
         prep_ms = fb_ms = 0.0
-        status, it, qp_it, step, sigma, exact = "max_iter", 0, 0, np.inf, 1.0, False
+        status, it, qp_it, step, sigma, use_exact = "max_iter", 0, 0, np.inf, 1.0, exact
+        exact = False
         t0 = time.perf_counter()
         bad = L.prepare() != 0
         prep_ms += (time.perf_counter() - t0) * 1e3
@@ -228,7 +229,7 @@ class EmbeddedSolver:
                 if not bad and self._merit(cfg, L.w, sigma) <= phi0 + 1e-13 * abs(phi0):
                     break
                 alpha *= 0.5
-            exact = step < 3e-2
+            exact = use_exact and step < 3e-2
             if exact and not bad:
                 L.add_hessian(self._dynamics_curvature(P))
             prep_ms += (time.perf_counter() - t0) * 1e3
