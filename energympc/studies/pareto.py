@@ -194,11 +194,15 @@ def simulate_point(task: dict):
     params = _params(task.get("params_file"))
     man = _manoeuvre(task["manoeuvre"], task.get("manoeuvres_file"))
     ctrl = _controller(task, params)
+    wind = man.wind_model()
     if task["controller"] == "nmpc":
-        _apply_tuning(ctrl, energy_tuning(task))
+        # the NMPC's model gets the manoeuvre's mean wind (what a wind estimate would give; the
+        # gusts stay unknown): without it a steady wind leaves an offset the OCP cannot see
+        mean = (0.0, 0.0, 0.0) if wind is None else tuple(float(v) for v in wind.mean_velocity_mps)
+        _apply_tuning(ctrl, {**energy_tuning(task), "wind_mps": mean})
     res = simulate(
         ctrl, man.reference(), man.duration_s, params, x0=man.x0(params),
-        wind=man.wind_model(), seed=int(task.get("seed", 0)),
+        wind=wind, seed=int(task.get("seed", 0)),
         position_tolerance_m=man.tolerance_m,
     )  # fmt: skip
     return res, man, params, ctrl
