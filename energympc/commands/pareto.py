@@ -19,8 +19,8 @@ from ..errors import InputError
 from ._common import positive_int, print_json
 
 HELP = "Pareto front of tracking error vs battery use per manoeuvre (energy-aware NMPC)"
-SWEEP_KEYS = {"manoeuvres", "method", "points", "measure", "weights", "w_heavy", "nmpc",
-              "mode", "study_id", "description"}  # fmt: skip
+SWEEP_KEYS = {"manoeuvres", "method", "points", "measure", "weights", "nmpc", "mode",
+              "study_id", "description"}  # fmt: skip
 
 
 def add_arguments(p) -> None:
@@ -90,7 +90,7 @@ def build_specs(args):
             manoeuvre=mid, method=pick(args.method, "method", "weights"),
             points=pick(args.points, "points", 15), measure=pick(args.measure, "measure", "charge"),
             weights=None if args.points is not None else sw.get("weights"),
-            w_heavy=sw.get("w_heavy", 0.98), nmpc=sw.get("nmpc") or {},
+            nmpc=sw.get("nmpc") or {},
             mode=pick(args.mode, "mode", "rti"), manoeuvres_file=args.manoeuvres,
             params_file=args.params,
         )  # fmt: skip

@@ -2,11 +2,13 @@
 
 For one manoeuvre, a study
 
-1. runs two *anchors* in closed loop: tracking-only (w = 0) and energy-heavy (w = ``w_heavy``);
-   their OCP costs over the horizon give the utopia/nadir scales of the normalised weighted sum
+1. runs two *anchors* in closed loop: tracking-only (w = 0) and energy-heavy (the heaviest of
+   :data:`HEAVY_CANDIDATES` that still reaches the target); their OCP costs over the horizon give
+   the utopia/nadir scales of the normalised weighted sum
    ``J = (1 - w) J_track / track_scale + w J_energy / energy_scale`` (runtime parameters of the
    same compiled solver: nothing is rebuilt per point);
-2. sweeps ``points`` weights (method ``weights``) or energy caps ``eps`` on the horizon
+2. sweeps ``points`` weights from 0 to the energy-heavy anchor's (method ``weights``; or the
+   ``weights`` given, under the same scales) or energy caps ``eps`` on the horizon
    (method ``epsilon``: minimise tracking s.t. energy over the horizon <= eps), each a closed-loop
    run of the manoeuvre on the simulator, through :func:`~energympc.studies.executors.run_tasks`
    (resumable, any executor);
@@ -47,8 +49,7 @@ class StudySpec:
     method: str = "weights"
     points: int = 15
     measure: str = "charge"
-    weights: tuple | None = None  # explicit sweep in [0, 1); default: :func:`default_weights`
-    w_heavy: float = 0.98  # weight of the energy-heavy anchor
+    weights: tuple | None = None  # explicit sweep in [0, 1); default: 0 .. energy-heavy anchor
     controller: str = "nmpc"
     solver: str = "embedded"
     mode: str = "rti"
@@ -72,8 +73,6 @@ class StudySpec:
             )
         if self.controller not in CONTROLLERS:
             raise InputError(f"{source}: key 'controller': expected one of {CONTROLLERS}")
-        if not (isinstance(self.w_heavy, int | float) and 0 < self.w_heavy < 1):
-            raise InputError(f"{source}: key 'w_heavy': expected a number in (0, 1)")
         if self.weights is not None:
             w = np.asarray(self.weights, dtype=float) if _numeric(self.weights) else None
             if w is None or w.ndim != 1 or w.size < 3 or np.any(~np.isfinite(w)):
@@ -90,13 +89,8 @@ class StudySpec:
             raise InputError(f"{source}: key 'nmpc': expected a mapping of NMPCConfig overrides")
         return self
 
-    def sweep(self) -> np.ndarray:
-        return np.asarray(self.weights) if self.weights else default_weights(self.points)
-
     def definition(self) -> dict:
-        d = asdict(self)
-        d["sweep"] = [float(x) for x in self.sweep()]
-        return d
+        return asdict(self)
 
 
 def _numeric(x) -> bool:
@@ -105,12 +99,6 @@ def _numeric(x) -> bool:
         return True
     except (TypeError, ValueError):
         return False
-
-
-def default_weights(n: int) -> np.ndarray:
-    """Weights 0 = w_0 < ... < w_{n-1} = 0.95, evenly spaced: with utopia/nadir scales the
-    normalised terms are of one size, so even steps in w sample the front evenly."""
-    return np.linspace(0.0, 0.95, n)
 
 
 # --------------------------------------------------------------------------------------------
