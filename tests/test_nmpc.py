@@ -44,27 +44,25 @@ def test_nan_state_returns_finite_clipped_input(case):
     del u_ok
 
 
-def test_forced_qp_failure_returns_previous_plan(case):
+def test_forced_qp_failure_returns_previous_plan(case, monkeypatch):
     x0, ref, cfg, params = case
     ctrl = NMPCController(cfg, solver="embedded", mode="rti", params=params)
     ctrl.step(0.0, x0, ref)
     plan_u = ctrl._plan[1][ctrl.ocp.iu(0)].copy()
-    # a QP that cannot be factorised: zero input weights and a negative regularisation
-    ctrl.update_tuning(R=(0, 0, 0, 0), hess_reg=0.0, Q=(0,) * 13, mayer_factor=0.0)
-    ctrl.solver.lib.set_options = _broken(ctrl.solver.lib.set_options)
+    lib = ctrl.solver.lib
+    set_options = lib.set_options
+
+    def broken(cfg_, *a, **k):  # a negative Levenberg term: the stage KKT matrices are not PD
+        set_options(cfg_, *a, **k)
+        lib.opt[6] = -1e3
+
+    monkeypatch.setattr(lib, "set_options", broken)
     u, info = ctrl.step(0.02, x0, ref)
-    assert info["ok"] is False and info["status"] in ("qp_failed", "nonfinite", "max_iter")
+    assert info["ok"] is False and info["status"] == "qp_failed"
     assert np.all(np.isfinite(u)) and np.allclose(u, np.clip(plan_u, cfg.u_lower, cfg.u_upper))
-
-
-def _broken(set_options):
-    def wrapped(cfg, *a, **k):
-        set_options(cfg, *a, **k)
-        wrapped.__self__ = None
-        lib = set_options.__self__
-        lib.opt[6] = -1.0  # negative Levenberg term: the stage KKT matrices are not PD
-
-    return wrapped
+    monkeypatch.setattr(lib, "set_options", set_options)
+    _, info = ctrl.step(0.04, x0, ref)  # recovers on the next step
+    assert info["ok"] is True
 
 
 def test_ipopt_controller_same_interface(case):

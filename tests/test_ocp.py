@@ -157,3 +157,21 @@ def test_multiple_shooting_layout_roundtrip(case):
     X2, U2 = o.unpack(o.pack_w(X, U))
     assert np.array_equal(X, X2) and np.array_equal(U, U2)
     assert np.array_equal(o.pack_w(X, U)[o.iu(2)], U[2])
+
+
+def test_soft_reserve_constraint(case):
+    """SOC reserve at the end of the horizon holds when feasible; inactive at -inf."""
+    x0, ref, cfg, params = case
+    ctrl = NMPCController(cfg, solver="embedded", mode="converged", params=params)
+    ctrl.step(0.0, x0, ref)
+    soc_free = ctrl._plan[1][ctrl.ocp.ix(ctrl.ocp.N)][13]
+    reserve = soc_free + 0.02  # % above what the unconstrained plan ends with
+    ctrl.update_tuning(soc_reserve_pct=reserve)
+    ctrl.reset(None)
+    _, info = ctrl.step(0.0, x0, ref)
+    assert info["status"] == "ok"
+    assert ctrl._plan[1][ctrl.ocp.ix(ctrl.ocp.N)][13] >= reserve - 1e-6
+    ctrl.update_tuning(soc_reserve_pct=-np.inf)
+    ctrl.reset(None)
+    ctrl.step(0.0, x0, ref)
+    assert ctrl._plan[1][ctrl.ocp.ix(ctrl.ocp.N)][13] == pytest.approx(soc_free, abs=1e-6)

@@ -25,7 +25,7 @@ SWEEP = (10, 25, 50, 100)
 
 def add_arguments(p):
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--quick", action="store_true", help="short smoke run (CI): 1 s loops")
+    p.add_argument("--quick", action="store_true", help="short smoke run (CI): 0.5 s loops")
     p.add_argument("--duration", type=positive_float, default=None, help="closed-loop seconds")
     p.add_argument("--emit-c", metavar="DIR", help="also write the embedded solver's C sources")
     p.add_argument("--full", action="store_true",
@@ -166,7 +166,7 @@ def run_bench(quick: bool = False, duration: float | None = None, full: bool = F
     params = load_params()
     cfg = NMPCConfig.from_constraints()
     x0, ref = benchmark_case()
-    T = duration or (1.0 if quick else 3.0)
+    T = duration or (0.5 if quick else 3.0)
     result = {"case": "pitch -30 deg recovery, H=2 s, N=25, RK4x4, 50 Hz", "duration_s": T}
     result.update(open_loop_check(cfg, params, x0, ref))
     runs = {}

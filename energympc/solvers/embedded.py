@@ -99,7 +99,7 @@ class CompiledSQP:
         except Exception:
             pass
 
-    def set_options(self, cfg: NMPCConfig, max_qp_iter: int = 30, tol: float = 1e-9):
+    def set_options(self, cfg: NMPCConfig, max_qp_iter: int = 100, tol: float = 1e-9):
         eps, res = soft_constraint_bounds(cfg)
         self.ulo[:] = cfg.u_lower
         self.uhi[:] = cfg.u_upper

@@ -388,6 +388,16 @@ int ems_feedback(void *mm, const double *w, const double *x0, const double *ulo,
             G[a + b * na] = gen_dot(m, idx[a], (const double(*)[NX])m->Zx[idx[b]],
                                     (const double(*)[NU])m->Zu[idx[b]]);
         }
+        /* a constraint the free inputs cannot move (e.g. energy with every input at a bound)
+         * gives a zero row: a soft one saturates at its cap, a hard one is infeasible */
+        int stuck = -1;
+        for (int a = 0; a < na; ++a)
+          if (fabs(G[a + a * na]) < 1e-14) stuck = idx[a];
+        if (stuck >= 0) {
+          if (!isfinite(cap[stuck])) return 2;
+          st[stuck] = 2;
+          continue;
+        }
         if (dense_solve(G, r, na)) return 2;
         for (int a = 0; a < na; ++a) lamv[idx[a]] = r[a];
       }
@@ -425,7 +435,10 @@ int ems_feedback(void *mm, const double *w, const double *x0, const double *ulo,
     for (int j = 0; j < NG; ++j)
       if (lamv[j] != 0) gen_add(m, j, lamv[j]);
     solve_vec(m, act, (const double(*)[NZ])m->gq, m->gqN, 1, dx0, 1, m->dx, m->du);
-    int changed = 0;
+    /* input active-set update (primal-dual active set); after 8 sweeps change only the most
+     * violated entry per iteration, which breaks the cycles full PDAS can fall into */
+    int changed = 0, best = -1, best_new = 0;
+    double best_score = 0;
     for (int k = 0; k < NN; ++k) {
       const double *Mk = m->M[k], *Nk = m->Nx[k];
       for (int i = 0; i < NU; ++i) {
@@ -434,18 +447,24 @@ int ems_feedback(void *mm, const double *w, const double *x0, const double *ulo,
         for (int l = 0; l < NX; ++l) mu -= Nk[i + l * NU] * m->dx[k][l];
         int o = k * NZ + NX + i, *a = act + k * NU + i;
         double lo = ulo[i] - w[o], hi = uhi[i] - w[o], d = m->du[k][i];
-        int old = *a;
+        int old = *a, nw = old;
+        double score = 0;
         if (old == 0) {
-          if (d > hi + tol) *a = 1;
-          else if (d < lo - tol) *a = -1;
+          if (d > hi + tol) nw = 1, score = d - hi;
+          else if (d < lo - tol) nw = -1, score = lo - d;
         } else if (old > 0 && mu < -tol) {
-          *a = 0;
+          nw = 0, score = -mu;
         } else if (old < 0 && mu > tol) {
-          *a = 0;
+          nw = 0, score = mu;
         }
-        changed += *a != old;
+        if (nw != old) {
+          ++changed;
+          if (it <= 8) *a = nw;
+          else if (score > best_score) best_score = score, best = k * NU + i, best_new = nw;
+        }
       }
     }
+    if (it > 8 && best >= 0) act[best] = best_new;
     if (!changed) {
       status = 0;
       break;
