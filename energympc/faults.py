@@ -33,6 +33,11 @@ class LatencySpikes:
         self.name = getattr(inner, "name", "controller")
         self.k = 0
 
+    def __getattr__(self, name):  # tuning, config, ... of the wrapped controller
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
     def reset(self, x0, t0=0.0):
         self.k = 0
         self.inner.reset(x0, t0)
@@ -59,6 +64,11 @@ class FailingSolver:
         self.t_start_s, self.t_end_s = t_start_s, t_end_s
         self.name = getattr(inner, "name", "controller")
         self.k = 0
+
+    def __getattr__(self, name):  # tuning, config, ... of the wrapped controller
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
 
     def reset(self, x0, t0=0.0):
         self.k = 0

@@ -30,7 +30,7 @@ import numpy as np
 
 from . import quaternion as quat
 from .delay import DelayCompensator
-from .model import ISOC, NX, hover_trim
+from .model import ISOC, NX, get_model, hover_trim
 from .model import param_vector as _param_vector
 from .parameters import Constraints, Params, load_constraints
 from .reference import Reference, TimeSeries
@@ -141,17 +141,27 @@ class Supervisor:
         c = constraints or load_constraints()
         self.lo, self.hi = np.asarray(c.u_lower, float), np.asarray(c.u_upper, float)
         self.z_max_m = c.z_max_m
-        self.u_trim = np.clip(hover_trim(_param_vector(params)), self.lo, self.hi)
+        pv = _param_vector(params)
+        self.u_trim = np.clip(hover_trim(pv), self.lo, self.hi)
+        # SOC drop rate of hovering [%/s] (report eq. 20 with the model's current at the trim)
+        x_h = np.zeros(NX)
+        x_h[9], x_h[ISOC] = 1.0, 100.0
+        i_hover = float(get_model().current(x_h, self.u_trim, pv))
+        self.hover_soc_rate = 100.0 * i_hover / (3600.0 * params.battery["capacity_ah"])
         self.comp = DelayCompensator(params, self.cfg.delay_s)
         self.name = f"supervised {getattr(primary, 'name', 'nmpc')}"
         if self.cfg.clock not in CLOCKS:
             raise ValueError(f"SupervisorConfig.clock: expected one of {sorted(CLOCKS)}")
         # seconds; injectable so that tests of the timing logic are exact
         self.clock = clock or CLOCKS[self.cfg.clock]
+        self._restore: dict = {}  # primary tuning changed during a run, restored by reset()
         self.s = _State()
 
     # ----------------------------------------------------------------------------------------
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        if self._restore:
+            self.primary.update_tuning(**self._restore)
+            self._restore = {}
         self.s = _State()
         x0 = np.asarray(x0, float)
         if x0.shape == (NX,) and np.all(np.isfinite(x0)):
@@ -242,6 +252,14 @@ class Supervisor:
         ts = [t, t1, t1 + t_desc, t1 + t_desc + t_flare]
         pts = [p, p, np.array([p[0], p[1], -flare]), np.array([p[0], p[1], 0.0])]
         s.landing = TimeSeries(ts, pts, [yaw] * 4, source="supervisor landing")
+        # The reserve triggered the landing; the landing itself must be allowed to use it (an
+        # NMPC held to a terminal SOC it can no longer reach fights the descent).
+        cfg_p = getattr(self.primary, "cfg", None)
+        update = getattr(self.primary, "update_tuning", None)
+        reserve = getattr(cfg_p, "soc_reserve_pct", None)
+        if callable(update) and reserve is not None and math.isfinite(reserve):
+            update(soc_reserve_pct=-math.inf)
+            self._restore["soc_reserve_pct"] = reserve
         s.landing_end_s = ts[-1]
         s.notes.append({"t_s": t, "event": "battery_reserve_hold_and_land",
                         "soc_predicted_pct": float(soc_pred)})  # fmt: skip
@@ -352,11 +370,17 @@ class Supervisor:
             if "deadline_miss" in p_faults:
                 s.deadline_misses += 1
             if cfg.battery_reserve_pct is not None and s.landing is None:
-                px = info_p.get("predicted_x")
+                # Two predictions of the SOC one horizon ahead: the NMPC's plan, and hovering
+                # for that long. The second matters when the NMPC itself holds a terminal SOC
+                # reserve: its plan then bends to keep SOC_N at the reserve (and stops being a
+                # flyable plan) instead of showing the crossing.
+                px, pt = info_p.get("predicted_x"), info_p.get("predicted_t")
+                horizon = float(pt[-1] - pt[0]) if pt is not None else 2.0
                 soc_pred = float(np.asarray(px)[-1, ISOC]) if px is not None else x[ISOC]
                 if not np.isfinite(soc_pred):
                     soc_pred = x[ISOC]
-                if min(soc_pred, x[ISOC]) < cfg.battery_reserve_pct:
+                soc_pred = min(soc_pred, x[ISOC] - self.hover_soc_rate * horizon)
+                if soc_pred < cfg.battery_reserve_pct:
                     self._start_landing(t, x, soc_pred)
                     s.offset[:] = 0.0
                     ref = s.landing

@@ -208,3 +208,20 @@ def test_offset_free_integrator_removes_the_steady_offset_of_wind_and_mass_error
     assert final[0.0] > 0.08  # the NMPC alone sags and drifts downwind
     assert final[1.0] < 0.02
     assert offset[2] < -0.03 and offset[1] > 0.02  # reference raised and moved upwind
+
+
+def test_reserve_landing_with_the_real_nmpc_releases_its_terminal_soc_constraint():
+    from energympc.supervisor import build_nmpc, build_supervised
+
+    params = P.replace(**{"battery.initial_soc_pct": 31.0})
+    nmpc = build_nmpc(P, C, soc_reserve_pct=30.0)
+    sup = build_supervised(params, C, nmpc, config=SupervisorConfig(battery_reserve_pct=30.0),
+                           clock=Clock())  # fmt: skip
+    res = simulate(sup, HOVER, 10.0, params)
+    assert sup.notes()[0]["event"] == "battery_reserve_hold_and_land"
+    assert nmpc.cfg.soc_reserve_pct == -np.inf  # released for the landing ...
+    assert modes(res)[-1] == LANDED and res.df["ground_contact"].iloc[-1]
+    assert res.metrics["max_tilt_deg"] < 5 and res.metrics["peak_current_a"] < 20  # no fight
+    assert not sup.events() or all(e["mode"] != FALLBACK for e in sup.events())
+    sup.reset(res.df.iloc[0, 1:15].to_numpy())
+    assert nmpc.cfg.soc_reserve_pct == 30.0  # ... and restored for the next run

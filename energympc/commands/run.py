@@ -494,7 +494,11 @@ def summarise_run(res, controller, cfg, duration: float) -> dict:
     events = controller.events(duration) if hasattr(controller, "events") else []
     notes = controller.notes() if hasattr(controller, "notes") else []
     m["fallback_events"] = [e for e in events if e["mode"] == "fallback"]
-    m["reference_events"] = notes + [e for e in events if e["mode"] != "fallback"]
+    m["reference_events"] = notes + [
+        {"t_s": e["t_s"], "event": f"{e['mode']} ({e['reason']})"}
+        for e in events
+        if e["mode"] != "fallback"
+    ]
     if "mode" in ctl:
         n_fb = int((ctl["mode"] == "fallback").sum())
         m["fallback_time_s"] = n_fb * cfg.control_period_s
