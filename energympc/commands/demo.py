@@ -17,6 +17,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from ._common import positive_int, print_json
+from .pareto import _f
 
 HELP = "end-to-end demo: fit current, energy-aware NMPC, one manoeuvre, a small Pareto front"
 BENCH_CSV = "current_tyto.csv"
@@ -106,8 +107,8 @@ def run(args) -> int:
         f"({k['charge_mah_above_hover']:.2f} above hover), RMS {k['tracking_rms_m']:.3f} m"
     )
     print(f"  saved at <=10% more tracking error: {summary['saving_pct_at_10pct_tracking']:.1f}% "
-          f"of total, {summary['saving_pct_above_hover_at_10pct_tracking']:.0f}% of the use "
-          "above hover")  # fmt: skip
+          f"of total, {_f(summary['saving_pct_above_hover_at_10pct_tracking'], '.0f')}% of the "
+          "use above hover")  # fmt: skip
     print(f"  lower bound {summary['bound']['charge_mah']:.2f} mAh (hover alone "
           f"{summary['hover_charge_mah']:.2f} mAh)")  # fmt: skip
     print(f"outputs in {out}/", file=sys.stderr)

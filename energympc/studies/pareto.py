@@ -268,6 +268,7 @@ def _positive(x, fallback):
 
 
 HEAVY_CANDIDATES = (0.5, 0.35, 0.25, 0.15)  # energy-heavy anchor tries, heaviest first
+ABOVE_HOVER_MIN = 0.005  # above-hover savings are reported when the baseline's is > 0.5 % of use
 
 
 def provisional_scales(track_row: dict, spec: StudySpec, params) -> dict:
@@ -457,6 +458,10 @@ def summarise_front(df: pd.DataFrame, spec: StudySpec) -> dict:
     s10, i10 = front.saving_at(f1, f2, valid, base, 0.10)
     h5, _ = front.saving_at(f1, f2h, valid, base, 0.05)
     h10, _ = front.saving_at(f1, f2h, valid, base, 0.10)
+    if not f2h[base] > ABOVE_HOVER_MIN * f2[base]:
+        # the baseline hardly uses anything above hover (hover, yaw on the spot): a percentage
+        # of a near-zero number says nothing
+        h5 = h10 = None
     order = df["weight"].to_numpy() if spec.method == "weights" else np.arange(len(df))
     mono = front.monotone_violations(order, f1, f2)
     return {
