@@ -12,6 +12,7 @@ times of the controller's step (Python included), measured side by side on this 
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -132,6 +133,9 @@ def closed_loop(ctrl, params, x0, reference, duration, cfg) -> dict:
         "failures": res.metrics["controller_failures"],
         "wall_s": wall,
     }
+    cpu = np.array([s.get("cpu_ms", np.nan) for s in steps])
+    out["cpu_median_ms"] = float(np.nanmedian(cpu))
+    out["cpu_p99_ms"] = float(np.nanpercentile(cpu, 99))
     prep = [s.get("prep_ms") for s in steps[1:] if s.get("prep_ms") is not None]
     fb = [s.get("feedback_ms") for s in steps[1:] if s.get("feedback_ms") is not None]
     if prep:
@@ -193,6 +197,8 @@ def run_bench(quick: bool = False, duration: float | None = None, full: bool = F
         embedded_rti_median_ms=rti["median_ms"],
         embedded_rti_p99_ms=rti["p99_ms"],
         embedded_rti_p99_ms_after_first=rti["p99_ms_after_first"],
+        embedded_rti_cpu_median_ms=rti["cpu_median_ms"],
+        embedded_rti_cpu_p99_ms=rti["cpu_p99_ms"],
         embedded_rti_prep_median_ms=rti.get("prep_median_ms"),
         embedded_rti_feedback_median_ms=rti.get("feedback_median_ms"),
         embedded_converged_median_ms=runs["embedded_converged"]["median_ms"],
@@ -209,6 +215,8 @@ def run_bench(quick: bool = False, duration: float | None = None, full: bool = F
     if "100" in scaling:
         result["horizon_ratio_100_vs_25"] = scaling["100"] / scaling["25"]
     result["wall_s"] = time.perf_counter() - t_start
+    # the machine may be shared: the load tells how much the wall-clock tails can be trusted
+    result["load_average_1min"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     return result
 
 
@@ -232,7 +240,8 @@ def format_table(r: dict) -> str:
         f"cost gap RTI vs IPOPT: {100 * r['closed_loop_cost_gap']:+.2f}%",
         f"RTI phases (median): preparation {r['embedded_rti_prep_median_ms']:.3f} ms, feedback "
         f"{r['embedded_rti_feedback_median_ms']:.3f} ms; p99 after the cold first step "
-        f"{r['embedded_rti_p99_ms_after_first']:.3f} ms",
+        f"{r['embedded_rti_p99_ms_after_first']:.3f} ms; thread CPU time median "
+        f"{r['embedded_rti_cpu_median_ms']:.3f} ms, p99 {r['embedded_rti_cpu_p99_ms']:.3f} ms",
         f"open loop (first OCP): cost {r['open_loop_cost']:.6f}, u0 "
         f"{np.round(r['open_loop_u0'], 5).tolist()}; IPOPT: du0 "
         f"{r['ipopt_from_hover']['u0_max_abs_diff']:.1e}, relative dcost "
@@ -242,7 +251,8 @@ def format_table(r: dict) -> str:
         f"{r['radau']['quaternion_max_diff']:.4f} from multiple shooting",
         "horizon sweep (RTI median ms): "
         + ", ".join(f"N={k}: {v:.3f}" for k, v in r["horizon_scaling"].items()),
-        f"wall {r['wall_s']:.1f} s",
+        f"wall {r['wall_s']:.1f} s, load average {r['load_average_1min']} (on 2 cores, above 2 "
+        "the wall-clock tails include preemption by other processes)",
     ]
     return "\n".join(lines)
 
