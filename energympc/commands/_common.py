@@ -53,3 +53,82 @@ def print_json(obj) -> None:
 
     json.dump(obj, sys.stdout, default=_json_default, indent=2)
     sys.stdout.write("\n")
+
+
+def add_plant_arguments(p) -> None:
+    """Options of the simulated plant shared by ``simulate`` and ``run``: wind, mismatch,
+    seed, input delay, rates and the parameter / constraints files."""
+    p.add_argument(
+        "--wind-speed",
+        type=nonneg_float,
+        metavar="MPS",
+        help="mean wind speed [m/s] (overrides the manoeuvre's wind)",
+    )
+    p.add_argument(
+        "--wind-from",
+        type=finite_float,
+        metavar="DEG",
+        help="direction the wind blows from, clockwise from North [deg] (default 45)",
+    )
+    p.add_argument(
+        "--gust", type=nonneg_float, metavar="MPS", help="gust std per horizontal axis [m/s]"
+    )
+    p.add_argument(
+        "--mismatch",
+        metavar="SPEC",
+        help="plant parameter factors, e.g. 'mass=1.2,inertia=0.7,thrust=0.95' "
+        "(groups: mass, inertia, thrust, diff_torque, gimbal, or dotted keys)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the gusts (default 0)")
+    p.add_argument(
+        "--delay-ms",
+        type=nonneg_float,
+        metavar="MS",
+        help="input delay [ms] of the plant, also the one the controller compensates "
+        "(default: the parameter file's, 28 ms identified)",
+    )
+    p.add_argument(
+        "--plant-rate",
+        type=positive_float,
+        default=200.0,
+        metavar="HZ",
+        help="plant integration rate [Hz] (default 200)",
+    )
+    p.add_argument(
+        "--control-rate",
+        type=positive_float,
+        default=50.0,
+        metavar="HZ",
+        help="controller rate [Hz], plant rate / control rate must be an integer (default 50)",
+    )
+    p.add_argument("--params", metavar="FILE", help="vehicle parameter file (default: tvc2.yaml)")
+    p.add_argument(
+        "--constraints",
+        metavar="FILE",
+        help="constraints file (default: the shipped constraints.yaml)",
+    )
+
+
+def plant_from_args(args, params, wind=None):
+    """(wind, mismatch, plant_params, delay_s) from the :func:`add_plant_arguments` options, on
+    top of the manoeuvre's ``wind``; validates the rate ratio before anything runs."""
+    from ..errors import InputError
+    from ..mismatch import Mismatch
+    from ..simulation import Wind
+
+    if args.wind_speed is not None or args.wind_from is not None or args.gust is not None:
+        base = wind or Wind(0.0, 45.0, 0.0)
+        wind = Wind(
+            base.speed_mps if args.wind_speed is None else args.wind_speed,
+            base.from_deg if args.wind_from is None else args.wind_from,
+            base.gust_std_mps if args.gust is None else args.gust,
+        )
+    mismatch = Mismatch.parse(args.mismatch) if args.mismatch else Mismatch()
+    ratio = args.plant_rate / args.control_rate
+    if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
+        raise InputError(
+            f"--plant-rate/--control-rate: plant rate {args.plant_rate:g} Hz must be an integer "
+            f"multiple of the control rate {args.control_rate:g} Hz"
+        )
+    delay_s = params.input_delay_s if args.delay_ms is None else args.delay_ms / 1000.0
+    return wind, mismatch, mismatch.apply(params), delay_s

@@ -17,7 +17,15 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ._common import finite_float, nonneg_float, positive_float, positive_int, print_json
+from ._common import (
+    add_plant_arguments,
+    finite_float,
+    nonneg_float,
+    plant_from_args,
+    positive_float,
+    positive_int,
+    print_json,
+)
 
 HELP = "closed loop of the supervised energy-aware NMPC on a manoeuvre or a CSV reference"
 
@@ -88,30 +96,7 @@ def add_arguments(p) -> None:
         help="initial state of charge [%%] (default: the parameter file's)",
     )
     g = p.add_argument_group("plant and disturbances")
-    g.add_argument("--wind-speed", type=nonneg_float, metavar="MPS", help="mean wind [m/s]")
-    g.add_argument(
-        "--wind-from",
-        type=finite_float,
-        metavar="DEG",
-        help="wind direction it blows from, clockwise from North [deg] (default 45)",
-    )
-    g.add_argument("--gust", type=nonneg_float, metavar="MPS", help="gust std [m/s]")
-    g.add_argument(
-        "--mismatch",
-        metavar="SPEC",
-        help="plant factors, e.g. 'mass=1.2,inertia=0.7' (groups or dotted keys)",
-    )
-    g.add_argument("--seed", type=int, default=0, help="seed of the gusts (default 0)")
-    g.add_argument(
-        "--delay-ms",
-        type=nonneg_float,
-        metavar="MS",
-        help="plant input delay [ms] (default: the parameter file's, 28 ms)",
-    )
-    g.add_argument("--plant-rate", type=positive_float, default=200.0, metavar="HZ")
-    g.add_argument("--control-rate", type=positive_float, default=50.0, metavar="HZ")
-    g.add_argument("--params", metavar="FILE", help="vehicle parameter file")
-    g.add_argument("--constraints", metavar="FILE", help="constraints file")
+    add_plant_arguments(g)
     g = p.add_argument_group("controller and supervisor")
     g.add_argument("--solver", choices=("embedded", "ipopt"), default="embedded")
     g.add_argument("--mode", choices=("rti", "converged"), default="rti")
@@ -273,9 +258,8 @@ def run(args) -> int:
 
     from .. import faults
     from ..errors import InputError
-    from ..mismatch import Mismatch
     from ..parameters import load_constraints, load_params
-    from ..simulation import Wind, simulate
+    from ..simulation import simulate
     from ..supervisor import SupervisorConfig, build_nmpc, build_supervised
 
     # ---- validate everything before running or writing -----------------------------------
@@ -306,24 +290,9 @@ def run(args) -> int:
         name, reference, x0 = man.id, man.reference(), man.x0(params)
         duration = args.duration or man.duration_s
         wind, tol = man.wind_model(), man.tolerance_m
-    if args.wind_speed is not None or args.wind_from is not None or args.gust is not None:
-        base = wind or Wind(0.0, 45.0, 0.0)
-        wind = Wind(
-            base.speed_mps if args.wind_speed is None else args.wind_speed,
-            base.from_deg if args.wind_from is None else args.wind_from,
-            base.gust_std_mps if args.gust is None else args.gust,
-        )
-    mismatch = Mismatch.parse(args.mismatch) if args.mismatch else Mismatch()
-    plant_params = mismatch.apply(params)
-    ratio = args.plant_rate / args.control_rate
-    if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
-        raise InputError(
-            f"--plant-rate/--control-rate: plant rate {args.plant_rate:g} Hz must be an integer "
-            f"multiple of the control rate {args.control_rate:g} Hz"
-        )
+    wind, mismatch, plant_params, delay_s = plant_from_args(args, params, wind)
     if args.inject_below_ground is not None:
         reference = faults.BelowGround(reference, args.inject_below_ground)
-    delay_s = params.input_delay_s if args.delay_ms is None else args.delay_ms / 1000.0
     out_dir = Path(args.out) if args.out else Path("runs") / name
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"--out: '{out_dir}' exists and is not a directory")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ._common import finite_float, nonneg_float, positive_float, print_json
+from ._common import add_plant_arguments, plant_from_args, positive_float, print_json
 
 HELP = "closed-loop simulation of a manoeuvre (tracking, current, SOC, energy)"
 
@@ -43,58 +43,7 @@ def add_arguments(p) -> None:
         metavar="S",
         help="simulated time [s] (default: the manoeuvre's)",
     )
-    p.add_argument(
-        "--wind-speed",
-        type=nonneg_float,
-        metavar="MPS",
-        help="mean wind speed [m/s] (overrides the manoeuvre's wind)",
-    )
-    p.add_argument(
-        "--wind-from",
-        type=finite_float,
-        metavar="DEG",
-        help="direction the wind blows from, clockwise from North [deg] (default 45)",
-    )
-    p.add_argument(
-        "--gust",
-        type=nonneg_float,
-        metavar="MPS",
-        help="gust standard deviation per horizontal axis [m/s]",
-    )
-    p.add_argument(
-        "--mismatch",
-        metavar="SPEC",
-        help="plant parameter factors, e.g. 'mass=1.2,inertia=0.7,thrust=0.95' "
-        "(groups: mass, inertia, thrust, diff_torque, gimbal, or dotted keys)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed of the gusts (default 0)")
-    p.add_argument("--params", metavar="FILE", help="vehicle parameter file (default: tvc2.yaml)")
-    p.add_argument(
-        "--constraints",
-        metavar="FILE",
-        help="constraints file (default: the shipped constraints.yaml)",
-    )
-    p.add_argument(
-        "--plant-rate",
-        type=positive_float,
-        default=200.0,
-        metavar="HZ",
-        help="plant integration rate [Hz] (default 200)",
-    )
-    p.add_argument(
-        "--control-rate",
-        type=positive_float,
-        default=50.0,
-        metavar="HZ",
-        help="controller rate [Hz], plant rate / control rate must be an integer (default 50)",
-    )
-    p.add_argument(
-        "--delay-ms",
-        type=nonneg_float,
-        metavar="MS",
-        help="input delay [ms] of the plant, also the one the controller compensates "
-        "(default: the parameter file's, 28 ms identified)",
-    )
+    add_plant_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p.add_argument("--out", metavar="DIR",
                    help="write run.csv, controls.csv, metrics.json, PNG plots to DIR")  # fmt: skip
@@ -115,9 +64,8 @@ def run(args) -> int:
     from ..controllers import make_controller
     from ..errors import InputError
     from ..manoeuvres import get_manoeuvre
-    from ..mismatch import Mismatch
     from ..parameters import load_constraints, load_params
-    from ..simulation import Wind, simulate
+    from ..simulation import simulate
 
     # Validate everything before running (and before writing anything).
     out_dir = Path(args.out) if args.out else None
@@ -126,28 +74,11 @@ def run(args) -> int:
     params = load_params(args.params)
     constraints = load_constraints(args.constraints)
     man = get_manoeuvre(args.manoeuvre, args.manoeuvres)
-    mismatch = Mismatch.parse(args.mismatch) if args.mismatch else Mismatch()
-    plant_params = mismatch.apply(params)
     duration = args.duration if args.duration is not None else man.duration_s
-    wind = man.wind_model()
-    if args.wind_speed is not None or args.wind_from is not None or args.gust is not None:
-        base = wind or Wind(0.0, 45.0, 0.0)
-        wind = Wind(
-            base.speed_mps if args.wind_speed is None else args.wind_speed,
-            base.from_deg if args.wind_from is None else args.wind_from,
-            base.gust_std_mps if args.gust is None else args.gust,
-        )
-    delay_s = None if args.delay_ms is None else args.delay_ms / 1000.0
-    ratio = args.plant_rate / args.control_rate
-    if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
-        raise InputError(
-            f"--plant-rate/--control-rate: plant rate {args.plant_rate:g} Hz must be an integer "
-            f"multiple of the control rate {args.control_rate:g} Hz"
-        )
+    wind, mismatch, plant_params, delay_s = plant_from_args(args, params, man.wind_model())
 
     controller = make_controller(
-        args.controller, params, constraints, control_rate_hz=args.control_rate,
-        delay_s=params.input_delay_s if delay_s is None else delay_s,
+        args.controller, params, constraints, control_rate_hz=args.control_rate, delay_s=delay_s,
     )  # fmt: skip
     res = simulate(
         controller, man.reference(), duration, params, x0=man.x0(params),
