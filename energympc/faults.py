@@ -22,14 +22,19 @@ import numpy as np
 from .reference import Reference
 
 
-class LatencySpikes:
-    """Controller wrapper: every ``every``-th step (counting from ``offset``) takes ``extra_ms``
-    longer."""
+def _scheduled(k: int, t: float, every, t_start_s, t_end_s) -> bool:
+    """Fault schedule: every ``every``-th call (k counts from 0) and/or t in [t_start, t_end)."""
+    hit = every is not None and k % every == every - 1
+    if t_start_s is not None:
+        hit = hit or (t_start_s <= t < (np.inf if t_end_s is None else t_end_s))
+    return hit
 
-    def __init__(self, inner, extra_ms: float = 30.0, every: int = 10, offset: int = 0):
-        if every < 1 or extra_ms < 0:
-            raise ValueError("LatencySpikes: every >= 1 and extra_ms >= 0 expected")
-        self.inner, self.extra_ms, self.every, self.offset = inner, float(extra_ms), every, offset
+
+class _ControllerFault:
+    """Base of the controller wrappers: forwards tuning/config attributes, counts steps."""
+
+    def __init__(self, inner):
+        self.inner = inner
         self.name = getattr(inner, "name", "controller")
         self.k = 0
 
@@ -41,6 +46,17 @@ class LatencySpikes:
     def reset(self, x0, t0=0.0):
         self.k = 0
         self.inner.reset(x0, t0)
+
+
+class LatencySpikes(_ControllerFault):
+    """Controller wrapper: every ``every``-th step (counting from ``offset``) takes ``extra_ms``
+    longer."""
+
+    def __init__(self, inner, extra_ms: float = 30.0, every: int = 10, offset: int = 0):
+        if every < 1 or extra_ms < 0:
+            raise ValueError("LatencySpikes: every >= 1 and extra_ms >= 0 expected")
+        super().__init__(inner)
+        self.extra_ms, self.every, self.offset = float(extra_ms), every, offset
 
     def step(self, t, x, reference):
         u, info = self.inner.step(t, x, reference)
@@ -53,38 +69,20 @@ class LatencySpikes:
         return u, info
 
 
-class FailingSolver:
+class FailingSolver(_ControllerFault):
     """Controller wrapper: the solve fails every ``every``-th step and/or for t in
     [``t_start_s``, ``t_end_s``); the command returned is NaN and the status a failure."""
 
     def __init__(self, inner, every: int | None = None, t_start_s=None, t_end_s=None):
         if every is not None and every < 1:
             raise ValueError("FailingSolver: every >= 1 expected")
-        self.inner, self.every = inner, every
-        self.t_start_s, self.t_end_s = t_start_s, t_end_s
-        self.name = getattr(inner, "name", "controller")
-        self.k = 0
-
-    def __getattr__(self, name):  # tuning, config, ... of the wrapped controller
-        if name == "inner":
-            raise AttributeError(name)
-        return getattr(self.inner, name)
-
-    def reset(self, x0, t0=0.0):
-        self.k = 0
-        self.inner.reset(x0, t0)
-
-    def _fails(self, t: float) -> bool:
-        hit = self.every is not None and self.k % self.every == self.every - 1
-        if self.t_start_s is not None:
-            end = np.inf if self.t_end_s is None else self.t_end_s
-            hit = hit or (self.t_start_s <= t < end)
-        return hit
+        super().__init__(inner)
+        self.every, self.t_start_s, self.t_end_s = every, t_start_s, t_end_s
 
     def step(self, t, x, reference):
         u, info = self.inner.step(t, x, reference)
         info = dict(info or {})
-        if self._fails(t):
+        if _scheduled(self.k, t, self.every, self.t_start_s, self.t_end_s):
             u = np.full(np.shape(u), np.nan)
             info.update(status="injected_solver_failure", ok=False)
         self.k += 1
@@ -102,10 +100,7 @@ class NonFiniteMeasurement:
         self.hits = 0
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
-        hit = self.every is not None and self.k % self.every == self.every - 1
-        if self.t_start_s is not None:
-            end = np.inf if self.t_end_s is None else self.t_end_s
-            hit = hit or (self.t_start_s <= t < end)
+        hit = _scheduled(self.k, t, self.every, self.t_start_s, self.t_end_s)
         self.k += 1
         if not hit:
             return x
