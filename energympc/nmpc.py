@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import math
 import time
+from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 
 from . import model as M
 from .errors import InputError
-from .ocp import NMPCConfig, build_ocp
+from .ocp import NMPCConfig, build_ocp, l_nc
 from .parameters import Constraints, Params, load_params
 from .reference import Reference
 
@@ -223,22 +225,26 @@ class NMPCController:
 
 
 # --------------------------------------------------------------------------------------------
+@lru_cache(maxsize=8)
+def _stage_cost_map(n: int) -> ca.Function:
+    """l(x, u) and l_nc(x) of the OCP (eq. 16-19, :func:`energympc.ocp.l_nc`) mapped over n rows."""
+    x, u = ca.SX.sym("x", M.NX), ca.SX.sym("u", M.NU)
+    xref, Q = ca.SX.sym("xref", 13), ca.SX.sym("Q", 13)
+    R, u_s = ca.SX.sym("R", M.NU), ca.SX.sym("u_s", M.NU)
+    lnc = l_nc(x, xref, Q)
+    du = u - u_s
+    f = ca.Function("stage_cost", [x, u, xref, Q, R, u_s], [lnc + ca.dot(R * du, du), lnc])
+    return f.map(n)
+
+
 def stage_cost_numeric(x, u, x_ref, cfg: NMPCConfig):
     """l(x, u) and l_nc(x) of eq. 16-19, vectorised over rows of x (n, 14), u (n, 4), x_ref
-    (n, 13)."""
+    (n, 13); the OCP's own symbolic cost, evaluated numerically."""
     x, u, x_ref = np.atleast_2d(x), np.atleast_2d(u), np.atleast_2d(x_ref)
-    qr, q = x_ref[:, 9:13], x[:, 9:13] * np.array([1.0, -1.0, -1.0, -1.0])
-    aw, ax, ay, az = qr.T
-    bw, bx, by, bz = q.T
-    q_err = np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                      aw * bx + ax * bw + ay * bz - az * by,
-                      aw * by - ax * bz + ay * bw + az * bx,
-                      aw * bz + ax * by - ay * bx + az * bw], axis=1)  # fmt: skip
-    q_err[:, 0] -= 1.0
-    e = np.hstack([x_ref[:, :9] - x[:, :9], q_err])
-    lnc = e**2 @ np.asarray(cfg.Q, float)
-    du = u - np.asarray(cfg.u_s, float)
-    return lnc + du**2 @ np.asarray(cfg.R, float), lnc
+    f = _stage_cost_map(x.shape[0])
+    l, lnc = f(x[:, : M.NX].T, u.T, x_ref.T, np.asarray(cfg.Q, float), np.asarray(cfg.R, float),
+               np.asarray(cfg.u_s, float))  # fmt: skip
+    return np.asarray(l).ravel(), np.asarray(lnc).ravel()
 
 
 def closed_loop_cost(df, reference: Reference, cfg: NMPCConfig) -> float:
