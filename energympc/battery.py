@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .model import NP, PI, thrust_magnitude
+
 #: Keys of ``battery.prior`` in the parameter file, with their meaning.
 PRIOR_KEYS = {
     "rotor_radius_m": "propeller radius [m]",
@@ -28,9 +30,10 @@ PRIOR_KEYS = {
 
 
 def thrust_magnitude_n(dF, c2: float, c1: float, c0: float):
-    """Thrust magnitude T = -(c2 dF^2 + c1 dF + c0) [N] (eq. 7 gives the measured F_D < 0)."""
-    dF = np.asarray(dF, dtype=float)
-    return -(c2 * dF**2 + c1 * dF + c0)
+    """Thrust magnitude T [N] of eq. 7 for coefficients c2, c1, c0 (the model's own map)."""
+    p = np.zeros(NP)
+    p[[PI["thrust_c2"], PI["thrust_c1"], PI["thrust_c0"]]] = c2, c1, c0
+    return thrust_magnitude(np.asarray(dF, dtype=float), p)
 
 
 def momentum_theory_current_a(dF, thrust_coeffs: dict, pack_voltage_v: float, prior: dict):

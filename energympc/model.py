@@ -68,30 +68,43 @@ def param_vector(params: Params) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------------
 # Symbolic building blocks (usable with SX or MX)
+def _symbolic(*args) -> bool:
+    return any(isinstance(a, ca.SX | ca.MX | ca.DM) for a in args)
+
+
 def quat_mul(a, b):
-    """Hamilton product a o b of quaternions [w, x, y, z]."""
+    """Hamilton product a o b of quaternions [w, x, y, z] (CasADi or numpy: one definition for
+    the OCP, the simulator and the numeric helpers of :mod:`energympc.quaternion`)."""
     aw, ax, ay, az = a[0], a[1], a[2], a[3]
     bw, bx, by, bz = b[0], b[1], b[2], b[3]
-    return ca.vertcat(
+    q = (
         aw * bw - ax * bx - ay * by - az * bz,
         aw * bx + ax * bw + ay * bz - az * by,
         aw * by - ax * bz + ay * bw + az * bx,
         aw * bz + ax * by - ay * bx + az * bw,
     )
+    return ca.vertcat(*q) if _symbolic(a, b) else np.array(q)
 
 
 def quat_conj(q):
-    return ca.vertcat(q[0], -q[1], -q[2], -q[3])
+    return (
+        ca.vertcat(q[0], -q[1], -q[2], -q[3])
+        if _symbolic(q)
+        else np.array([q[0], -q[1], -q[2], -q[3]])
+    )
 
 
 def rotation_matrix(q):
-    """Body-to-world rotation R(q) for a unit quaternion [qw, qx, qy, qz]."""
+    """Body-to-world rotation R(q) for a unit quaternion [qw, qx, qy, qz] (CasADi or numpy)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
-    return ca.vertcat(
-        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    rows = (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
     )
+    if _symbolic(q):
+        return ca.vertcat(*(ca.horzcat(*r) for r in rows))
+    return np.array(rows)
 
 
 def thrust_magnitude(dF, p):

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .model import quat_conj, quat_mul
+from .model import rotation_matrix as _rotation_matrix
+
 
 def from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Quaternion from roll, pitch, yaw [rad] (ZYX)."""
@@ -35,32 +38,17 @@ def to_euler(q) -> np.ndarray:
 
 
 def multiply(a, b) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
+    """Hamilton product a o b (the model's :func:`energympc.model.quat_mul`)."""
+    return quat_mul(np.asarray(a, float), np.asarray(b, float))
 
 
 def conj(q) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
+    return quat_conj(np.asarray(q, float))
 
 
 def rotation_matrix(q) -> np.ndarray:
-    """Body-to-world rotation matrix of a unit quaternion."""
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """Body-to-world rotation matrix of a unit quaternion (the model's own)."""
+    return _rotation_matrix(np.asarray(q, float))
 
 
 def tilt_rad(q) -> np.ndarray:
