@@ -3,10 +3,9 @@
 A factory is called as ``factory(params, constraints, **options)`` and returns an object that
 follows :class:`energympc.controller.Controller`. Register another controller with::
 
-    @register("nmpc", "the report's tracking NMPC (embedded RTI solver)")
-    def _nmpc(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
-        from .nmpc import NMPCController
-        return NMPCController(params, constraints)
+    @register("my-ctrl", "one line for --help")
+    def _mine(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
+        return MyController(params, constraints)
 
 ``energympc simulate`` passes ``control_rate_hz`` and ``delay_s`` (the input delay the plant has
 and the controller may compensate); a factory takes what it needs and ignores the rest.
@@ -53,3 +52,29 @@ def _pid(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored)
     from .pid import CascadedPID
 
     return CascadedPID(params, constraints, delay_s=delay_s, control_rate_hz=control_rate_hz)
+
+
+@register("nmpc", "the report's tracking NMPC, embedded real-time SQP (RTI), delay-compensated")
+def _nmpc(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
+    from .delay import DelayCompensated
+    from .supervisor import build_nmpc
+
+    nmpc = build_nmpc(params, constraints)
+    return DelayCompensated(nmpc, params, delay_s, (constraints.u_lower, constraints.u_upper))
+
+
+@register("nmpc-ipopt", "the same NMPC solved to convergence by IPOPT (reference, slow)")
+def _nmpc_ipopt(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
+    from .delay import DelayCompensated
+    from .supervisor import build_nmpc
+
+    nmpc = build_nmpc(params, constraints, solver="ipopt", mode="converged")
+    return DelayCompensated(nmpc, params, delay_s, (constraints.u_lower, constraints.u_upper))
+
+
+@register("supervised", "the NMPC with the safety supervisor and the PID fallback")
+def _supervised(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
+    from .supervisor import build_nmpc, build_supervised
+
+    return build_supervised(params, constraints, build_nmpc(params, constraints),
+                            control_rate_hz=control_rate_hz, delay_s=delay_s)  # fmt: skip

@@ -118,3 +118,12 @@ def test_out_pointing_at_a_file_fails_before_running(tmp_path, capsys):
     assert main(["simulate", "--duration", "0.1", "--out", str(f)]) == 2
     assert "is not a directory" in capsys.readouterr().err
     assert f.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("controller", ["nmpc", "supervised"])
+def test_nmpc_controllers_fly_the_relocation_from_the_cli(capsys, controller):
+    """The registry's NMPC (embedded RTI, delay-compensated) and the supervised NMPC reach the
+    2 m relocation target through ``simulate``."""
+    m = run_json(capsys, "--manoeuvre", "relocate_2m", "--controller", controller)
+    assert m["controller_failures"] == 0 or controller == "supervised"
+    assert m["reached"] is True and m["final_position_error_m"] < 0.05
