@@ -60,6 +60,21 @@ def _compiler() -> str | None:
     return shutil.which(cc)
 
 
+def _host_cpu() -> str:
+    """Machine and CPU model (from /proc/cpuinfo where there is one)."""
+    import platform
+
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith(("model name", "cpu model", "hardware")):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.machine()} {model or platform.processor()}"
+
+
 def compile_shared(source: str, name: str, flags: tuple[str, ...] = DEFAULT_FLAGS) -> Path | None:
     """Path of the cached shared library built from C ``source``; None (with a warning) when no
     compiler is available or the build fails."""
@@ -70,8 +85,10 @@ def compile_shared(source: str, name: str, flags: tuple[str, ...] = DEFAULT_FLAG
         warnings.warn("energympc: no C compiler found; falling back to the (slower) in-memory "
                       "CasADi functions", RuntimeWarning, stacklevel=3)  # fmt: skip
         return None
+    # -march=native: the host CPU is an input too (a cache shared between machines must not
+    # hand one CPU's binary to another)
     key = hashlib.sha256(
-        "\0".join([source, cc, " ".join(flags), ca.__version__]).encode()
+        "\0".join([source, cc, " ".join(flags), ca.__version__, _host_cpu()]).encode()
     ).hexdigest()[:16]
     d = cache_dir()
     so = d / f"{name}_{key}.so"
