@@ -31,11 +31,11 @@ def climb():
     return run_study(StudySpec("climb_1m"), executor="local", workers=2, progress=False)
 
 
-def _check_real_tradeoff(df, summary):
-    """Issue 5 item 1: along increasing energy weight battery use never grows (0.5 %) and
-    tracking never improves (0.5 %); at least 10 non-dominated points of 15."""
+def _check_real_tradeoff(df, summary, order="weight"):
+    """Issue 5 item 1: along increasing energy weight (or decreasing eps) battery use never grows
+    (0.5 %) and tracking never improves (0.5 %); at least 10 non-dominated points of 15."""
     assert len(df) == 15 and df["reached"].all() and (df["failures"] == 0).all()
-    d = df.sort_values("weight")
+    d = df.sort_values("weight") if order == "weight" else df  # epsilon: run order, eps falls
     b, t = d["charge_mah"].to_numpy(), d["tracking_rms_m"].to_numpy()
     assert np.all(b[1:] <= b[:-1] * 1.005)
     assert np.all(t[1:] >= t[:-1] * 0.995)
@@ -53,6 +53,20 @@ def test_relocation_front_is_a_real_tradeoff(relocate):
 
 def test_climb_front_is_a_real_tradeoff(climb):
     _check_real_tradeoff(*climb)
+
+
+def test_epsilon_front_on_the_relocation_is_a_real_tradeoff():
+    """Method epsilon (minimise tracking s.t. pack current <= eps at every node): decreasing caps
+    give a real front on the same compiled solver, and the cap holds in closed loop."""
+    df, summary = run_study(StudySpec("relocate_2m", method="epsilon"), executor="local",
+                            workers=2, progress=False)  # fmt: skip
+    assert df["eps"].iloc[0] is None or pd.isna(df["eps"].iloc[0])  # p000: no cap
+    eps = df["eps"].iloc[1:].to_numpy(float)
+    assert np.all(np.diff(eps) < 0)
+    _check_real_tradeoff(df, summary, order="run")
+    # the plant's peak current respects the cap (up to the uncapped yaw term a_diff dFdiff^2)
+    assert (df["peak_current_a"].iloc[1:].to_numpy() <= eps * 1.005).all()
+    assert summary["method"] == "epsilon" and summary["baseline_index"] == 0
 
 
 def test_bound_is_below_every_nmpc_run_that_reaches_the_target(relocate, climb):

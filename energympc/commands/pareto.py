@@ -1,10 +1,12 @@
 """Pareto study of tracking error vs battery use per manoeuvre, on the energy-aware embedded NMPC.
 
 For each manoeuvre: a tracking-only and an energy-heavy anchor run give the utopia/nadir scales,
-then ``--points`` closed-loop runs sweep the energy weight (``--method weights``) or an energy cap
-over the horizon (``--method epsilon``). Writes, under ``--out``, ``<id>_runs.csv`` (one row per
-run), ``<id>_front.png``, ``<id>_summary.md`` and ``summary.json``; the runs themselves are stored
-as they finish under ``<out>/<study-id>/`` so that an interrupted study resumes where it stopped.
+then ``--points`` closed-loop runs sweep the energy weight (``--method weights``) or a power cap
+(``--method epsilon``: minimise tracking s.t. the pack current <= eps [A] at every node, a
+throttle cap; no energy-heavy anchor is needed). Writes, under ``--out``, ``<id>_runs.csv`` (one
+row per run), ``<id>_front.png``, ``<id>_summary.md`` and ``summary.json``; the runs themselves
+are stored as they finish under ``<out>/<study-id>/`` so that an interrupted study resumes where
+it stopped.
 A sweep file (``--sweep studies/relocate_climb.yaml``) holds the same settings; flags override it.
 """
 
@@ -28,7 +30,8 @@ def add_arguments(p) -> None:
                    help="manoeuvre id (repeat for several)")  # fmt: skip
     p.add_argument("--sweep", metavar="FILE", help="sweep definition YAML (see studies/*.yaml)")
     p.add_argument("--method", choices=("weights", "epsilon"), default=None,
-                   help="weighted sum (default) or epsilon-constraint")  # fmt: skip
+                   help="weighted sum (default) or epsilon-constraint (pack current <= eps [A] "
+                        "at every node)")  # fmt: skip
     p.add_argument("--points", type=positive_int, default=None, help="runs per front (15)")
     p.add_argument("--measure", choices=("charge", "soc", "energy"), default=None,
                    help="battery measure in the OCP and the front (charge)")  # fmt: skip

@@ -8,16 +8,28 @@ For one manoeuvre, a study
    ``J = (1 - w) J_track / track_scale + w J_energy / energy_scale`` (runtime parameters of the
    same compiled solver: nothing is rebuilt per point);
 2. sweeps ``points`` weights from 0 to the energy-heavy anchor's (method ``weights``; or the
-   ``weights`` given, under the same scales) or energy caps ``eps`` on the horizon
-   (method ``epsilon``: minimise tracking s.t. energy over the horizon <= eps), each a closed-loop
-   run of the manoeuvre on the simulator, through :func:`~energympc.studies.executors.run_tasks`
-   (resumable, any executor);
+   ``weights`` given, under the same scales) or power caps ``eps`` (method ``epsilon``, below),
+   each a closed-loop run of the manoeuvre on the simulator, through
+   :func:`~energympc.studies.executors.run_tasks` (resumable, any executor);
 3. keeps the runs that reach the target, filters the non-dominated ones (tracking RMS vs battery
    use), finds the knee, the hypervolume and the headline savings vs the tracking-only run.
 
 Battery use is reported in total and *above hover* (total minus the hover trim's draw over the
 same time): hovering costs ~17 A whatever the controller does, so the total hides the part a
 controller can change (see :mod:`energympc.energy`).
+
+Epsilon-constraint (method ``epsilon``): minimise tracking subject to the battery *power* at
+every node ``I(dF_k, 0) <= eps`` [A], i.e. ``eps`` is a cap on the pack current (the per-node
+rate of the charge measure, ``eps / 3.6`` mAh/s), the same at every node of every horizon of the
+run; it is not a budget per horizon or per manoeuvre. Since I(dF) is increasing, it is the
+throttle cap ``u_upper[2] = I^-1(eps)``, a runtime bound of the same compiled solver. The sweep
+goes from no cap (the tracking-only run, p000) down to the hover current + :data:`EPS_FLOOR_A` in
+equal steps of current, starting at the tracking-only run's peak current. A cap on the energy of
+the horizon (``NMPCConfig.energy_eps``) is *not* used: the plan meets it by dipping the thrust at
+the end of the horizon, a dip the receding horizon never flies (measured on relocate_2m: 15 caps
+raised the charge from 25.75 to 28.33 mAh). A power cap has no such loophole: the node the
+vehicle flies next is capped like every other one. (The ``dFdiff`` term of the current, a_diff
+dFdiff^2 for yaw torque, is not capped; it is < 1 % of the current on these manoeuvres.)
 """
 
 from __future__ import annotations
@@ -152,17 +164,48 @@ def solver_name(spec: StudySpec) -> str:
     return str(getattr(ctrl, "solver_name", getattr(ctrl, "name", spec.controller)))
 
 
+EPS_FLOOR_A = 2.0  # the last power cap is the hover current + this [A] (keeps altitude control)
+
+
+@lru_cache(maxsize=4)
+def _throttle_current_table(params_file: str | None):
+    """(I [A], dF) on a fine throttle grid from :func:`energympc.model.current` (dFdiff = 0)."""
+    from ..energy import current_at
+
+    dF = np.linspace(0.0, 1.0, 20001)
+    i_a = np.maximum.accumulate(current_at(_params(params_file), dF))
+    return i_a, dF
+
+
+def throttle_for_current(i_cap_a: float, params_file: str | None = None) -> float:
+    """Largest throttle dF in [0, 1] with I(dF, 0) <= ``i_cap_a`` [A] (to 5e-5 in dF)."""
+    i_a, dF = _throttle_current_table(params_file)
+    return float(np.interp(i_cap_a, i_a, dF, left=0.0, right=1.0))
+
+
+@lru_cache(maxsize=16)
+def _u_upper(nmpc_json: str) -> tuple:
+    from ..ocp import NMPCConfig
+
+    return tuple(NMPCConfig.from_constraints(**json.loads(nmpc_json)).u_upper)
+
+
 def energy_tuning(task: dict) -> dict:
-    """NMPCConfig changes of one point (runtime parameters of the compiled solver)."""
+    """NMPCConfig changes of one point (runtime parameters of the compiled solver): energy
+    weight and scales, and for an epsilon point the throttle cap of its power cap ``eps`` [A]."""
     w = float(task.get("weight", 0.0))
     eps = task.get("eps")
+    hi = list(_u_upper(json.dumps(task.get("nmpc", {}), sort_keys=True, default=str)))
+    if eps is not None:
+        hi[2] = min(hi[2], throttle_for_current(float(eps), task.get("params_file")))
     return {
         "w_track": 1.0 - w,
         "w_energy": w,
         "energy_measure": NMPC_MEASURE[task["measure"]],
         "track_scale": float(task.get("track_scale", 1.0)),
         "energy_scale": float(task.get("energy_scale", 1.0)),
-        "energy_eps": math.inf if eps is None else float(eps),
+        "energy_eps": math.inf,  # no horizon cap (see the module docstring)
+        "u_upper": tuple(hi),
     }
 
 
@@ -209,6 +252,7 @@ def run_point(task: dict) -> dict:
         "kind": task.get("kind", "sweep"),
         "weight": float(task.get("weight", 0.0)),
         "eps": task.get("eps"),
+        "throttle_cap": energy_tuning(task)["u_upper"][2] if task["controller"] == "nmpc" else None,
         **use,
         "peak_current_a": m["peak_current_a"],
         "tracking_rms_m": m["tracking_rms_m"],
@@ -330,7 +374,9 @@ def run_study(
        energy-heavy anchor (heavier weights let the vehicle sag or drop);
     3. scales = nadir - utopia of the anchors' horizon costs; the sweep spans the tracking-only
        point to the energy-heavy anchor: ``points`` weights evenly spaced in the normalised
-       weight (or energy caps evenly spaced between the anchors' horizon use).
+       weight. Method ``epsilon`` needs no energy-heavy anchor (step 2 is skipped): power caps
+       from the tracking-only run's peak current down to hover + EPS_FLOOR_A
+       (:func:`epsilon_value`).
     """
     from .executors import executor_session, parse_executor
     from .store import ResultStore
@@ -370,7 +416,9 @@ def _sweep(spec: StudySpec, base: dict, params, common: dict):
                                           "weight": 0.0}], desc="anchor", **common))  # fmt: skip
     prov = provisional_scales(track, spec, params)
     n_anchor_runs = 0
-    if spec.controller == "nmpc":
+    if spec.method == "epsilon" and spec.controller != "nmpc":
+        raise InputError("pareto: method 'epsilon' needs the nmpc controller (a throttle cap)")
+    if spec.controller == "nmpc" and spec.method == "weights":
         cands = [{**base, "task_id": f"anchor-{i}", "kind": "anchor", "weight": w, **prov}
                  for i, w in enumerate(HEAVY_CANDIDATES)]  # fmt: skip
         # heaviest first, one batch per round of workers: stop at the first usable batch
@@ -386,7 +434,7 @@ def _sweep(spec: StudySpec, base: dict, params, common: dict):
                 heavy = usable[0]
                 break
         heavy = heavy or got[-1]
-    else:  # a controller without energy weights: anchors are meaningless, the study still runs
+    else:  # epsilon (needs no weights) or a controller without energy weights (PID)
         heavy = track
     scales = scales_from_anchors(track, heavy)
     scales["heavy_anchor_weight_provisional"] = heavy["weight"]
@@ -409,20 +457,21 @@ def _sweep(spec: StudySpec, base: dict, params, common: dict):
             t["weight"] = float(w)
         else:
             t["weight"] = 0.0
-            t["eps"] = epsilon_value(i, len(sweep), scales)
+            t["eps"] = epsilon_value(i, len(sweep), track, params)
         tasks.append(t)
     rows = [track] + _ok(run_tasks(run_point, tasks, desc=spec.manoeuvre, **common))
     return track, heavy, scales, rows, n_anchor_runs
 
 
-def epsilon_value(i: int, n: int, scales: dict) -> float | None:
-    """Energy cap of point ``i``: from no cap (i = 0) down to the energy-heavy anchor's horizon
-    use (the utopia) in equal steps of the utopia-nadir range."""
+def epsilon_value(i: int, n: int, track_row: dict, params) -> float | None:
+    """Power cap [A] of point ``i`` of ``n``: none for i = 0 (tracking only), then equal steps
+    from the tracking-only run's peak current down to the hover current + EPS_FLOOR_A."""
+    from ..energy import hover_use
+
     if i == 0:
         return None
-    lo, hi = scales.get("energy_utopia"), scales.get("energy_nadir")
-    if lo is None or hi is None:
-        raise InputError("pareto: method 'epsilon' needs a controller that reports horizon costs")
+    lo = hover_use(params, 1.0)["hover_current_a"] + EPS_FLOOR_A
+    hi = max(float(track_row["peak_current_a"]), lo)
     return float(hi - (hi - lo) * i / (n - 1))
 
 
