@@ -70,7 +70,9 @@ class NMPCConfig:
     energy_measure: str = "charge_mah"
     track_scale: float = 1.0
     energy_scale: float = 1.0
-    energy_eps: float = math.inf  # energy used over the horizon <= eps (selected measure)
+    # energy used over the horizon <= eps (selected measure). In closed loop a plan can meet it
+    # by dipping thrust at the horizon end; `energympc pareto` caps u_upper[2] instead.
+    energy_eps: float = math.inf
     soc_reserve_pct: float = -math.inf  # SOC at the end of the horizon >= reserve
     slack_penalty: float = 1e4  # exact L1 penalty rho of the soft constraints
     hess_reg: float = 1e-8  # Levenberg term added to the QP Hessian (keeps the Riccati PD)
