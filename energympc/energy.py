@@ -80,19 +80,3 @@ def run_use(metrics: dict, params: Params, duration_s: float) -> dict:
         out[f"{k}_above_hover"] = out[k] - hov[k]
     out["hover_charge_mah"] = hov["charge_mah"]
     return out
-
-
-def horizon_energy(X: np.ndarray, U: np.ndarray, h: float, measure: str, params: Params) -> float:
-    """Battery use over a predicted plan (nodes X (N+1, >=14), inputs U (N, 4), step h [s]) in
-    ``measure`` ("soc" [%], "charge" [mAh], "energy" [Wh]): SOC from the plan's own SOC state,
-    energy by the trapezoid of V I at the nodes (inputs held on each interval)."""
-    soc_drop = float(X[0, ISOC] - X[-1, ISOC])
-    if measure == "soc":
-        return soc_drop
-    if measure == "charge":
-        return soc_drop / 100.0 * params.battery["capacity_ah"] * 1000.0
-    m, pv = get_model(), param_vector(params)
-    n = U.shape[0]
-    p0 = np.asarray(m.voltage(X[:-1, :NX].T, U.T, pv) * m.current(X[:-1, :NX].T, U.T, pv)).ravel()
-    p1 = np.asarray(m.voltage(X[1:, :NX].T, U.T, pv) * m.current(X[1:, :NX].T, U.T, pv)).ravel()
-    return float(np.sum(0.5 * (p0 + p1)) * h / 3600.0) if n else 0.0

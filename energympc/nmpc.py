@@ -164,6 +164,17 @@ class NMPCController:
         g[:-s] = g[s:].copy()
         g[-s:] = 0.0
 
+    def plan_cost_terms(self, info: dict, reference: Reference) -> tuple[float, float]:
+        """(J_track, J_energy) of the plan a step returned (``info``), under the current tuning:
+        the OCP's own unweighted tracking cost sum h l + mayer l_nc (eq. 14-19) and the energy
+        used over the horizon in the selected measure (multiple shooting only)."""
+        if getattr(self, "_cost_terms", None) is None:
+            self._cost_terms = self.ocp.cost_terms_function()
+        T = np.asarray(info["predicted_t"], float)
+        w = self.ocp.pack_w(np.asarray(info["predicted_x"])[:, : M.NX], info["predicted_u"])
+        j_track, j_energy = self._cost_terms(w, self.parameters(float(T[0]), reference))
+        return float(j_track), float(j_energy)
+
     # the protocol ---------------------------------------------------------------------------------
     def step(self, t: float, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, dict]:
         """Input for time ``t`` from measured state ``x``. ``info``: status, ok, solve_ms (wall

@@ -218,11 +218,9 @@ def read_reference_csv(path: str):
 def normalised_tuning(nmpc, params, reference, x0, w: float, measure: str) -> dict:
     """Weighted-sum tuning with the scales of the manoeuvre's first OCP (issue 5): solve it once
     tracking-only (converged cold start) and take its tracking cost J_track,0 and its energy
-    over the horizon J_energy,0, so that J = (1-w) J_track/J_track,0 + w J_energy/J_energy,0."""
+    over the horizon J_energy,0 (the OCP's own definitions), so that
+    J = (1-w) J_track/J_track,0 + w J_energy/J_energy,0."""
     import numpy as np
-
-    from ..model import ISOC
-    from ..nmpc import stage_cost_numeric
 
     key = {"charge": "charge_mah", "soc": "soc_pct", "energy": "energy_wh"}[measure]
     nmpc.update_tuning(
@@ -231,19 +229,7 @@ def normalised_tuning(nmpc, params, reference, x0, w: float, measure: str) -> di
     nmpc.reset(x0, 0.0)
     _, info = nmpc.step(0.0, np.asarray(x0, float), reference)
     nmpc.reset(x0, 0.0)
-    X, U, T = info["predicted_x"], info["predicted_u"], info["predicted_t"]
-    cfg = nmpc.cfg
-    l, lnc = stage_cost_numeric(X[:-1], U, reference.states(T[:-1]), cfg)
-    _, lnc_n = stage_cost_numeric(X[-1:], U[-1:], reference.states(T[-1:]), cfg)
-    j_track = float(np.sum(np.diff(T) * l) + cfg.mayer_factor * lnc_n[0])
-    soc_drop = float(X[0, ISOC] - X[-1, ISOC])
-    b = params.battery
-    charge_mah = soc_drop / 100.0 * b["capacity_ah"] * 1000.0
-    j_energy = {
-        "soc": soc_drop,
-        "charge": charge_mah,
-        "energy": charge_mah * b["cells"] * b["nominal_cell_voltage_v"] / 1000.0,
-    }[measure]
+    j_track, j_energy = nmpc.plan_cost_terms(info, reference)
     return {
         "w_track": 1.0 - w,
         "w_energy": w,

@@ -271,26 +271,22 @@ def run_point(task: dict) -> dict:
         from ..nmpc import closed_loop_cost
 
         row["tracking_cost"] = closed_loop_cost(res.df, ref, ctrl.cfg)
-        row.update(horizon_costs(res.steps, ref, ctrl.cfg, task["measure"], params))
+        row.update(horizon_costs(res.steps, ref, ctrl))
     return row
 
 
-def horizon_costs(steps: list[dict], ref, cfg, measure: str, params) -> dict:
+def horizon_costs(steps: list[dict], ref, ctrl) -> dict:
     """Mean over the run's control steps of the plan's horizon tracking cost J_track (eq. 16,
-    unweighted) and battery use in ``measure``: the utopia/nadir values of the scales."""
-    from ..energy import horizon_energy
-    from ..nmpc import stage_cost_numeric
-
+    unweighted) and battery use in the controller's measure (the OCP's own definitions, see
+    :meth:`energympc.nmpc.NMPCController.plan_cost_terms`): the utopia/nadir values of the
+    scales."""
     jt, je = [], []
     for s in steps:
-        X, U, T = s.get("predicted_x"), s.get("predicted_u"), s.get("predicted_t")
-        if X is None or U is None or T is None or not s.get("ok", True):
+        if s.get("predicted_x") is None or s.get("predicted_u") is None or not s.get("ok", True):
             continue
-        xr = ref.states(T)
-        l, lnc = stage_cost_numeric(X[:-1, :14], U, xr[:-1], cfg)
-        _, lnc_n = stage_cost_numeric(X[-1:, :14], U[-1:], xr[-1:], cfg)
-        jt.append(cfg.h * float(np.sum(l)) + cfg.mayer_factor * float(lnc_n[0]))
-        je.append(horizon_energy(X, U, cfg.h, measure, params))
+        j_track, j_energy = ctrl.plan_cost_terms(s, ref)
+        jt.append(j_track)
+        je.append(j_energy)
     return {
         "ocp_track_mean": float(np.mean(jt)) if jt else None,
         "ocp_energy_mean": float(np.mean(je)) if je else None,
