@@ -29,8 +29,12 @@ clipped to the bounds of ``constraints.yaml``.
 Bumpless transfer (supervisor hand-over, :meth:`CascadedPID.handover`): the vertical velocity
 integrator is set so that the PID's collective thrust equals the thrust of the previous command
 (the best estimate of the trim, e.g. under a mass error), the previous command is recorded as
-in flight for the delay predictor, and the remaining difference ``u_prev - u_pid`` of all four
-channels is added to the output and faded out exponentially (``handover_tau_s``).
+in flight for the delay predictor, and the remaining difference ``u_prev - u_pid`` of the
+throttle is added to the output and faded out exponentially (``handover_tau_s``). The attitude
+channels (dR, dP, dFdiff) switch to the PID's feedback at once: fading in the previous
+controller's last gimbal command would replay it open loop, and taken over in the middle of an
+aggressive manoeuvre (a 2 m relocation under a +15 % mass error) that replay tipped the vehicle
+over, where the immediate switch recovers it.
 """
 
 from __future__ import annotations
@@ -91,7 +95,7 @@ class PIDGains:
     thrust_min_frac: float = 0.35  # floor of T as a fraction of m g (gimbal torque ~ T)
     i_zone_xy_m: float = 0.15  # position integrators run only within these errors
     i_zone_z_m: float = 0.6
-    handover_tau_s: float = 0.3
+    handover_tau_s: float = 0.3  # fade of the throttle residual after a hand-over [s]
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "pid gains") -> PIDGains:
@@ -169,9 +173,10 @@ class CascadedPID:
 
         Call it instead of :meth:`reset` at the switching instant ``t``, then call :meth:`step`
         as usual (from the same ``t`` on). The integrators are initialised so that the collective
-        thrust matches ``u_prev``; the residual difference of every channel decays with
-        ``gains.handover_tau_s``. Returns the PID's first command (equal to ``u_prev`` up to the
-        bounds)."""
+        thrust matches ``u_prev``; the residual throttle difference decays with
+        ``gains.handover_tau_s`` while the attitude channels are the PID's own feedback from the
+        first step (see the module docstring). Returns the PID's first command (its throttle
+        equal to ``u_prev``'s up to the bounds)."""
         u_prev = np.clip(np.asarray(u_prev, float).reshape(NU), self.lo, self.hi)
         self._s = _State()
         # The command in flight (applied until this one arrives) is the previous controller's.
@@ -189,7 +194,8 @@ class CascadedPID:
             self._s.i_v[2] = float(np.clip(di, -lim, lim))
         xp = self._predict(t, np.asarray(x, float))  # the prediction depends on i_v
         u_new, _ = self._compute(t, xp, reference, dt=0.0)
-        self._s.bump = u_prev - u_new
+        self._s.bump = np.zeros(NU)
+        self._s.bump[2] = u_prev[2] - u_new[2]  # throttle only: see the module docstring
         self._s.t_bump = t
         self._s.t_last = t
         return np.clip(u_new + self._s.bump, self.lo, self.hi)

@@ -129,3 +129,26 @@ def test_cli_fault_options_are_validated():
         parse_inject(latency_ms=30.0)
     assert parse_inject() is None
     assert parse_inject(30.0, 10)["latency_every"] == 10
+
+
+@pytest.mark.parametrize("k", [10, 12])
+def test_deadline_miss_in_the_middle_of_a_relocation_under_mismatch(nmpc, k):
+    """A single late solve 0.2 s into a 2 m relocation, with mass x1.145, inertia x1.26 and
+    4.5 m/s wind (Monte Carlo draw 0): the PID takes over mid-manoeuvre and the NMPC is re-armed;
+    the vehicle stays airborne and ends within 0.3 m. (Fading the NMPC's last gimbal command into
+    the PID's output tipped the vehicle over here: the hand-over keeps only the throttle fade.)"""
+    from energympc.manoeuvres import get_manoeuvre
+    from energympc.mismatch import Mismatch
+    from energympc.studies.robustness import draw_case
+
+    man = get_manoeuvre("relocate_2m")
+    case = draw_case(0)
+    plant = Mismatch(case["mismatch"]).apply(P)
+    sup = build_supervised(P, C, LatencySpikes(nmpc, 30.0, every=10**6, offset=k),
+                           config=SupervisorConfig(), clock=frozen_clock)  # fmt: skip
+    res = simulate(sup, man.reference(), man.duration_s, P, x0=man.x0(P), plant_params=plant,
+                   wind=Wind(**case["wind"]), seed=0)  # fmt: skip
+    modes = res.controls["mode"].to_numpy()
+    assert modes[k + 1] == FALLBACK and modes[-1] != FALLBACK  # took over, then re-armed
+    assert res.metrics["finite"] and not res.metrics["ground_contact"]
+    assert res.metrics["final_position_error_m"] < 0.3
