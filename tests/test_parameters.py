@@ -153,3 +153,23 @@ def test_a_valid_custom_parameter_file_is_used(tmp_path, capsys):
     big = json.loads(capsys.readouterr().out)
     assert big["soc_used_pct"] == pytest.approx(base["soc_used_pct"] / 2, rel=1e-9)
     assert big["charge_used_mah"] == pytest.approx(base["charge_used_mah"], rel=1e-9)
+
+
+def test_shipped_current_curve_is_the_documented_momentum_theory_prior():
+    """The synthetic default I(dF) of tvc2.yaml is regenerated from the assumptions stored next
+    to it (energympc.battery), and it is a usable curve: positive and increasing on [0, 1]."""
+    import numpy as np
+
+    from energympc.battery import fit_prior_polynomial, momentum_theory_current_a
+
+    p = load_params()
+    b = p.battery
+    thrust = p.data["thrust_n"]
+    a = fit_prior_polynomial(thrust, p.pack_voltage_nominal_v, b["prior"])
+    np.testing.assert_allclose(b["current_a"]["a"], a, rtol=0, atol=6e-5)  # 4 decimals shipped
+    dF = np.linspace(0, 1, 101)
+    cur = np.polynomial.polynomial.polyval(dF, b["current_a"]["a"])
+    assert np.all(cur > 0) and np.all(np.diff(cur) > 0)
+    # the cubic follows the momentum-theory curve it stands for
+    prior = momentum_theory_current_a(dF, thrust, p.pack_voltage_nominal_v, b["prior"])
+    assert np.max(np.abs(cur - prior)) < 0.2
