@@ -17,6 +17,7 @@ the wind is unknown to the controller and taken as zero.
 
 from __future__ import annotations
 
+import math
 from bisect import bisect_right
 from collections import deque
 from functools import lru_cache
@@ -24,25 +25,54 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from .fastcall import FastFunction
 from .model import ISOC, NP, NU, NX, get_model, hover_trim
 from .model import param_vector as _param_vector
 from .parameters import Params
 
-_SEGMENTS = 12  # sub-intervals integrated per CasADi call (padded with dt = 0)
+_SEGMENTS = 12  # sub-intervals integrated per compiled call (padded with dt = 0)
+_EPS_S = 1e-12  # times closer than this count as equal
+
+
+@lru_cache(maxsize=1)
+def _substep() -> ca.Function:
+    """(dt != 0, x, u, p, dt) -> x after one RK4 step of the model (``get_model().step``, no
+    wind) of length dt; for dt == 0 the step is skipped: x, what the step itself gives then."""
+    x, u, p, dt = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("dt")
+    hold = ca.Function("delay_hold", [x, u, p, dt], [x])
+    step = ca.Function("delay_step", [x, u, p, dt], [get_model().step(x, u, p, ca.DM.zeros(3), dt)])
+    return ca.Function.conditional("delay_substep", [hold], step)
+
+
+def propagate_expr(x, U, DT, p):
+    """x (MX) after the RK4 sub-steps of lengths DT[k] with inputs U[:, k]; a sub-step with
+    DT[k] = 0 leaves x unchanged (the padding of a fixed number of sub-steps) and costs nothing.
+    Each sub-step calls one compiled step (not inlined: small code, kept in the CPU's cache).
+    Shared by :func:`_propagator` and the supervisor's compiled period (supervisor.kernels)."""
+    sub = _substep()
+    for k in range(U.shape[1]):
+        x = sub(DT[k] != 0, x, U[:, k], p, DT[k])
+    return x
 
 
 @lru_cache(maxsize=4)
 def _propagator(segments: int = _SEGMENTS) -> ca.Function:
     """(x, U (4, K), DT (1, K), p) -> x after K RK4 sub-steps of lengths DT with inputs U.
 
-    One CasADi call for the whole interval: a Python loop over ``step`` costs ~0.1 ms a call."""
-    step = get_model().step
-    x, p = ca.SX.sym("x", NX), ca.SX.sym("p", NP)
-    U, DT = ca.SX.sym("U", NU, segments), ca.SX.sym("DT", 1, segments)
-    xk = x
-    for k in range(segments):
-        xk = step(xk, U[:, k], p, ca.DM.zeros(3), DT[k])
-    return ca.Function("delay_propagate", [x, U, DT, p], [xk])
+    One compiled call for the whole interval: a Python loop over ``step`` costs ~0.1 ms a call."""
+    x, p = ca.MX.sym("x", NX), ca.MX.sym("p", NP)
+    U, DT = ca.MX.sym("U", NU, segments), ca.MX.sym("DT", 1, segments)
+    return ca.Function("delay_propagate", [x, U, DT, p], [propagate_expr(x, U, DT, p)],
+                       ["x", "U", "DT", "p"], ["xn"])  # fmt: skip
+
+
+def fill_segments(steps: list, U: np.ndarray, DT: np.ndarray) -> None:
+    """Write the sub-steps ``steps`` [(u, dt)] into the rows of ``U`` (K, NU) and ``DT`` (K,);
+    the remaining ones are padding (dt = 0: skipped; their u is never read)."""
+    for k, (u, dt) in enumerate(steps):
+        U[k] = u
+        DT[k] = dt
+    DT[len(steps) :] = 0.0
 
 
 class InputHistory:
@@ -61,21 +91,43 @@ class InputHistory:
         self._u.clear()
 
     def add(self, t_effect_s: float, u: np.ndarray) -> None:
-        u = np.asarray(u, float).copy()
+        u = np.array(u, float)
         # A late command can never overtake an earlier one on the actuator link.
-        t_effect_s = max(t_effect_s, self._t[-1]) if self._t else t_effect_s
-        self._t.append(float(t_effect_s))
+        t_effect_s = float(max(t_effect_s, self._t[-1]) if self._t else t_effect_s)
+        self._t.append(t_effect_s)
         self._u.append(u)
         while len(self._t) > 2 and self._t[1] < t_effect_s - self.keep_s:
             self.u_initial = self._u.popleft()
             self._t.popleft()
 
     def input_at(self, t: float) -> np.ndarray:
-        i = bisect_right(self._t, t + 1e-12)
+        i = bisect_right(self._t, t + _EPS_S)
         return self.u_initial if i == 0 else self._u[i - 1]
 
     def switch_times(self, t0: float, t1: float) -> list[float]:
-        return [tk for tk in self._t if t0 + 1e-12 < tk < t1 - 1e-12]
+        return [tk for tk in self._t if t0 + _EPS_S < tk < t1 - _EPS_S]
+
+    def pieces(self, t0: float, t1: float) -> list[tuple[float, float, np.ndarray]]:
+        """[(a, b, u)]: [t0, t1] cut at the :meth:`switch_times`, each piece with the input in
+        force at its start (:meth:`input_at`). Scans from the newest command backwards: the
+        intervals asked for end near the present, so a few entries are visited, not all."""
+        ts, us = self._t, self._u
+        lo, hi = t0 + _EPS_S, t1 - _EPS_S
+        i = len(ts)
+        while i > 0 and ts[i - 1] >= hi:
+            i -= 1
+        first = i  # entries [j, first) with lo < t < hi are the switch times
+        while i > 0 and ts[i - 1] > lo:
+            i -= 1
+        out = []
+        a, j = t0, i - 1  # j: the entry in force at a (-1: the initial input)
+        for k in range(i, first + 1):
+            b = ts[k] if k < first else t1
+            while j + 1 < len(ts) and ts[j + 1] <= a + _EPS_S:
+                j += 1
+            out.append((a, b, self.u_initial if j < 0 else us[j]))
+            a = b
+        return out
 
     @property
     def last(self) -> np.ndarray:
@@ -90,7 +142,8 @@ class DelayCompensator:
         self.delay_s = params.input_delay_s if delay_s is None else float(delay_s)
         self.max_step_s = float(max_step_s)
         self.history = InputHistory(hover_trim(self.pv))
-        self._f = _propagator()
+        self._fc = FastFunction(_propagator())  # own buffers; the compiled library is shared
+        self._fc.arg["p"][:] = self.pv
 
     def reset(self, u_initial: np.ndarray | None = None) -> None:
         self.history.reset(hover_trim(self.pv) if u_initial is None else u_initial)
@@ -99,25 +152,49 @@ class DelayCompensator:
         """A command released ``latency_s`` after ``t_sent_s`` acts from t_sent + latency + d."""
         self.history.add(t_sent_s + latency_s + self.delay_s, u)
 
+    def _split(self, a: float, b: float) -> tuple[int, float]:
+        """(n, dt): [a, b] in n equal sub-steps of at most ``max_step_s`` (at least one)."""
+        n = max(1, math.ceil((b - a) / self.max_step_s - 1e-9))
+        return n, (b - a) / n
+
+    def substeps(self, t0: float, t1: float) -> list[tuple[np.ndarray, float]]:
+        """[(u, dt)]: the RK4 sub-steps over [t0, t1] (each piece of constant input split into
+        equal sub-steps of at most ``max_step_s``)."""
+        out = []
+        for a, b, u in self.history.pieces(t0, t1):
+            n, dt = self._split(a, b)
+            out += [(u, dt)] * n
+        return out
+
+    def fill(self, t0: float, t1: float, U: np.ndarray, DT: np.ndarray) -> bool:
+        """:meth:`substeps` of [t0, t1] written into the rows of ``U`` (K, NU) and ``DT`` (K,),
+        as :func:`fill_segments` does; False (buffers unusable) when they need more than K."""
+        k, cap = 0, len(DT)
+        for a, b, u in self.history.pieces(t0, t1):
+            n, dt = self._split(a, b)
+            if k + n > cap:
+                return False
+            U[k : k + n] = u
+            DT[k : k + n] = dt
+            k += n
+        DT[k:] = 0.0
+        return True
+
     def propagate(self, t0: float, x0: np.ndarray, t1: float) -> np.ndarray:
         """State at ``t1`` from ``x0`` at ``t0`` under the recorded inputs (RK4, no wind)."""
-        x = np.asarray(x0, float).copy()
+        x = np.array(x0, float)
         if t1 <= t0:
             return x
-        cuts = [t0, *self.history.switch_times(t0, t1), t1]
-        us, dts = [], []
-        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-            n = max(1, int(np.ceil((b - a) / self.max_step_s - 1e-9)))
-            u = self.history.input_at(a)
-            us += [u] * n
-            dts += [(b - a) / n] * n
-        for i in range(0, len(us), _SEGMENTS):
-            U = np.zeros((NU, _SEGMENTS))
-            DT = np.zeros((1, _SEGMENTS))
-            chunk = us[i : i + _SEGMENTS]
-            U[:, : len(chunk)] = np.array(chunk).T
-            DT[0, : len(chunk)] = dts[i : i + _SEGMENTS]
-            x = np.asarray(self._f(x, U, DT, self.pv)).ravel()
+        steps = self.substeps(t0, t1)
+        fc = self._fc
+        xin, U, DT, xn = fc.arg["x"], fc.arg["U"].T, fc.arg["DT"], fc.res["xn"]
+        xin[:] = x
+        for i in range(0, len(steps), _SEGMENTS):
+            if i:
+                xin[:] = xn
+            fill_segments(steps[i : i + _SEGMENTS], U, DT)
+            fc.call()
+        x = xn.copy()
         x[9:13] /= np.linalg.norm(x[9:13])
         return x
 

@@ -71,25 +71,39 @@ class EstimateCheck:
                 self.last_t = self.last_good_t = t0
                 self.last_x = x0.copy()
 
-    def check(self, t: float, x_meas: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    def start(self, t: float) -> tuple[float, np.ndarray] | None:
+        """(t0, x0): where the jump check at ``t`` predicts from (the previous period's finite
+        estimate); None when there is nothing to check against."""
+        if self.last_x is not None and self.last_good_t == self.last_t and t > self.last_t:
+            return self.last_t, self.last_x
+        return None
+
+    def check(self, t: float, x_meas: np.ndarray, jump=None) -> tuple[np.ndarray, list[str]]:
         """State to control from at ``t`` [s], and the faults of the estimate: ``state_jump``
         when it is more than ``jump_position_m``, ``jump_velocity_mps`` or
         ``jump_attitude_deg`` off the prediction from the previous period's (finite) estimate;
-        ``nonfinite_state`` (then dead reckoning from the last finite estimate)."""
+        ``nonfinite_state`` (then dead reckoning from the last finite estimate). ``jump``: the
+        distances (dp [m], dv [m/s], da [rad]) of ``x_meas`` from the prediction from
+        :meth:`start`, when already computed (:mod:`.kernels`); else ``propagate`` predicts."""
         cfg = self.cfg
         x_meas = np.asarray(x_meas, float)
         faults = []
-        if x_meas.shape != (NX,) or not np.all(np.isfinite(x_meas)):
+        if x_meas.shape != (NX,) or not np.isfinite(x_meas).all():
             faults.append("nonfinite_state")
             if self.last_x is None:
                 return hover_state(), faults
             return self.propagate(self.last_t, self.last_x, t), faults
-        if self.last_x is not None and self.last_good_t == self.last_t and t > self.last_t:
-            x_pred = self.propagate(self.last_t, self.last_x, t)
+        start = self.start(t) if jump is None else None
+        if start is not None:
+            x_pred = self.propagate(*start, t)
             dp = np.linalg.norm(x_meas[6:9] - x_pred[6:9])
             dv = np.linalg.norm(x_meas[0:3] - x_pred[0:3])
-            da = math.degrees(float(quat.angle_error_rad(x_meas[9:13], x_pred[9:13])))
-            if dp > cfg.jump_position_m or dv > cfg.jump_velocity_mps or da > cfg.jump_attitude_deg:
+            da = float(quat.angle_error_rad(x_meas[9:13], x_pred[9:13]))
+            jump = (dp, dv, da)
+        if jump is not None:
+            dp, dv, da = jump
+            if (dp > cfg.jump_position_m or dv > cfg.jump_velocity_mps
+                    or math.degrees(da) > cfg.jump_attitude_deg):  # fmt: skip
                 faults.append("state_jump")
         return x_meas, faults
 
@@ -109,11 +123,14 @@ class PrimaryCheck:
 
     def __init__(self, cfg: SupervisorConfig, lo: np.ndarray, hi: np.ndarray, z_max_m: float):
         self.cfg, self.lo, self.hi, self.z_max_m = cfg, lo, hi, z_max_m
+        self._lo_tol, self._hi_tol = lo - cfg.bound_tol, hi + cfg.bound_tol
 
-    def __call__(self, u, info: dict, elapsed_ms: float) -> list[str]:
+    def __call__(self, u, info: dict, elapsed_ms: float, envelope=None) -> list[str]:
         """``deadline_miss`` (``elapsed_ms`` over the deadline), ``solver:<status>``,
         ``nonfinite_command``, ``bound_violation``, ``nonfinite_plan``,
-        ``plan_out_of_envelope`` (above ``z_max_m``, or tilted over ``plan_max_tilt_deg``)."""
+        ``plan_out_of_envelope`` (above ``z_max_m``, or tilted over ``plan_max_tilt_deg``).
+        ``envelope``: the plan's (highest NED z [m], largest tilt [rad]) when already computed
+        (:mod:`.kernels`)."""
         cfg = self.cfg
         faults = []
         if elapsed_ms > cfg.deadline_ms:
@@ -122,19 +139,21 @@ class PrimaryCheck:
         if not info.get("ok", status == "ok") or status != "ok":
             faults.append(f"solver:{status}")
         u = np.asarray(u, float).reshape(-1)
-        if u.shape != self.lo.shape or not np.all(np.isfinite(u)):
+        if u.shape != self.lo.shape or not np.isfinite(u).all():
             faults.append("nonfinite_command")
-        elif np.any(u < self.lo - cfg.bound_tol) or np.any(u > self.hi + cfg.bound_tol):
+        elif (u < self._lo_tol).any() or (u > self._hi_tol).any():
             faults.append("bound_violation")
         px = info.get("predicted_x")
         if px is not None:
             px = np.asarray(px, float)
-            if not np.all(np.isfinite(px)):
+            if not np.isfinite(px).all():
                 faults.append("nonfinite_plan")
-            elif np.any(px[:, 8] > self.z_max_m + 0.05) or np.any(
-                np.degrees(quat.tilt_rad(px[:, 9:13])) > cfg.plan_max_tilt_deg
-            ):
-                faults.append("plan_out_of_envelope")
+            elif px.shape[0]:
+                if envelope is None:
+                    envelope = (px[:, 8].max(), quat.tilt_rad(px[:, 9:13]).max())
+                if (envelope[0] > self.z_max_m + 0.05
+                        or math.degrees(envelope[1]) > cfg.plan_max_tilt_deg):  # fmt: skip
+                    faults.append("plan_out_of_envelope")
         return faults
 
 
@@ -170,7 +189,7 @@ class PlanCheck:
         """Keep this period's plan (when finite) for the next comparison."""
         if "predicted_x" in info and info.get("predicted_t") is not None:
             px = np.asarray(info["predicted_x"], float)
-            if np.all(np.isfinite(px)):
+            if np.isfinite(px).all():
                 self.prev = (np.asarray(info["predicted_t"], float), px)
 
 
@@ -186,11 +205,12 @@ def _voltage_map(n_rc: int, n: int) -> ca.Function:
 
 
 @lru_cache(maxsize=1)
-def _landing_voltage() -> ca.Function:
+def landing_voltage_function() -> ca.Function:
     """(x, p, servo commands (2), hover effective throttle, T [s]) -> pack terminal voltage [V]
     after hovering for T from the battery state of x: the model's RK4 (4 steps: the pack's time
     constants are >= 30 s), the commands re-trimmed to the pack voltage at every step (the
-    exact inverse of the voltage-dependent propulsion)."""
+    exact inverse of the voltage-dependent propulsion). Symbolic (SX): also called inside the
+    supervisor's compiled step (:mod:`.kernels`)."""
     x, p = ca.SX.sym("x", NX), ca.SX.sym("p", NP)
     us, de, T = ca.SX.sym("us", 2), ca.SX.sym("de"), ca.SX.sym("T")
     bs = battery_symbols(p)
@@ -205,7 +225,13 @@ def _landing_voltage() -> ca.Function:
         d, dd, _, _ = trim(xl)
         xn = step(xl, ca.vertcat(us, d, dd), p, ca.DM.zeros(3), T / 4)
         xl = ca.vertcat(x[:ISOC], xn[ISOC:])  # the vehicle held still, the pack moves on
-    f = ca.Function("sup_landing_voltage", [x, p, us, de, T], [trim(xl)[2]])
+    return ca.Function("sup_landing_voltage", [x, p, us, de, T], [trim(xl)[2]])
+
+
+@lru_cache(maxsize=1)
+def _landing_voltage() -> ca.Function:
+    """:func:`landing_voltage_function`, compiled (cached by :mod:`energympc.codegen`)."""
+    f = landing_voltage_function()
     return compile_functions([f], f.name())[f.name()]
 
 

@@ -42,10 +42,14 @@ class Clamped(Reference):
         self.inner, self.z_limit = inner, z_limit
 
     def states(self, t) -> np.ndarray:
-        out = self.inner.states(t)
+        return self.clamp(self.inner.states(t))
+
+    def clamp(self, out: np.ndarray) -> np.ndarray:
+        """The inner reference's states ``out`` (n, 13) clamped, in place."""
         below = out[:, 8] > self.z_limit
-        out[below, 8] = self.z_limit
-        out[below, 2] = np.minimum(out[below, 2], 0.0)
+        if below.any():
+            out[below, 8] = self.z_limit
+            out[below, 2] = np.minimum(out[below, 2], 0.0)
         return out
 
 
@@ -92,24 +96,30 @@ class ReferenceShaper:
         self.clamped = False
         self.offset = np.zeros(3)  # reference shift [m] of the offset-free integrator
         self.notes: list[dict] = []  # reference events (clamp, battery limits)
+        # (t, the clamped reference of t, its states at t): the period's reference is evaluated
+        # once, by safe(); integrate() reads it from here
+        self._now: tuple | None = None
 
     def safe(self, t: float, reference: Reference) -> Reference:
         """The landing when one runs, else ``reference`` clamped above ``min_altitude_m`` (the
         NMPC looks a horizon ahead: the whole reference is clamped, a note when it bites now)."""
         if self.landing is not None:
             return self.landing
-        z_ref = float(reference.states(np.atleast_1d(t))[0, 8])
+        rows = reference.states(np.atleast_1d(t))
+        z_ref = float(rows[0, 8])
         below = z_ref > -self.cfg.min_altitude_m
         if below and not self.clamped:
             self.notes.append(
                 {"t_s": t, "event": "reference_below_ground_clamped", "z_ref_m": z_ref}
             )
         self.clamped = below
-        return Clamped(reference, -self.cfg.min_altitude_m)
+        clamped = Clamped(reference, -self.cfg.min_altitude_m)
+        self._now = (t, clamped, rows)
+        return clamped
 
     def for_primary(self, ref: Reference) -> Reference:
         """``ref`` shifted by the integrator's offset (``ref`` itself while it is zero)."""
-        return ref if not np.any(self.offset) else Shifted(ref, self.offset.copy())
+        return Shifted(ref, self.offset.copy()) if self.offset.any() else ref
 
     def start_landing(self, t: float, x: np.ndarray, note: dict) -> Reference:
         """Switch to hold-and-land from ``x`` at ``t`` (the integrator reset); returns it."""
@@ -130,12 +140,19 @@ class ReferenceShaper:
         cfg = self.cfg
         if cfg.integral_gain_per_s <= 0 or self.landing is not None:
             return
-        r = ref.states(np.atleast_1d(t))[0]
+        now = self._now
+        if now is not None and now[0] == t and now[1] is ref:  # evaluated by safe() already
+            r = now[2][0]
+            if r[8] > ref.z_limit:
+                r = ref.clamp(now[2].copy())[0]
+        else:
+            r = ref.states(np.atleast_1d(t))[0]
         e = r[6:9] - x[6:9]
         if (
-            np.linalg.norm(e) < cfg.integral_zone_m
-            and np.linalg.norm(x[0:3]) < 0.5
-            and np.linalg.norm(r[0:3]) < 0.05
+            math.sqrt(e.dot(e)) < cfg.integral_zone_m
+            and math.sqrt(x[0:3].dot(x[0:3])) < 0.5
+            and math.sqrt(r[0:3].dot(r[0:3])) < 0.05
         ):
             step = cfg.integral_gain_per_s * e * cfg.control_period_s
-            self.offset = np.clip(self.offset + step, -cfg.integral_max_m, cfg.integral_max_m)
+            lim = cfg.integral_max_m  # np.clip(offset + step, -lim, lim), a third of its time
+            self.offset = np.minimum(np.maximum(self.offset + step, -lim), lim)

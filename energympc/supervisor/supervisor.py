@@ -20,6 +20,7 @@ from ..parameters import Constraints, Params, load_constraints
 from ..reference import Reference
 from .checks import BatteryCheck, EstimateCheck, PlanCheck, PrimaryCheck
 from .config import CLOCKS, FALLBACK, LANDED, NMPC, PRIMARY_KEYS, Event, SupervisorConfig
+from .kernels import PlanNumbers, StepKernels
 from .modes import ModeMachine
 from .shaping import ReferenceShaper, landing_time_s
 
@@ -27,8 +28,8 @@ from .shaping import ReferenceShaper, landing_time_s
 @dataclass
 class _Primary:
     """One period's step of the primary controller: its command and info, faults, time on the
-    deadline clock (+ injected latency) [ms], and its own wall time [s] (not the supervisor's
-    work)."""
+    deadline clock (+ injected latency) [ms], its own wall time [s] (not the supervisor's
+    work), and the checks' numbers of its plan (:class:`.kernels.PlanNumbers`, None without)."""
 
     u: np.ndarray | None = None
     info: dict = field(default_factory=dict)
@@ -36,6 +37,7 @@ class _Primary:
     elapsed_ms: float = 0.0
     injected_ms: float = 0.0
     wall_s: float = 0.0
+    plan: PlanNumbers | None = None
 
 
 class Supervisor:
@@ -45,7 +47,8 @@ class Supervisor:
     ``info["supervisor_ms"]`` is the wall time [ms] of the supervisor's own work that step
     (checks, delay prediction, shaping, mode logic; not the primary's or the fallback's step);
     :meth:`events` lists the fallback periods (start [s], reason, duration [s]) and unexpected
-    exceptions (with traceback).
+    exceptions (with traceback). The numeric work of a period runs in two compiled calls
+    (:mod:`.kernels`); ``compiled=False`` calls the same CasADi functions instead (slower).
 
     Example::
 
@@ -62,6 +65,7 @@ class Supervisor:
         constraints: Constraints | None = None,
         config: SupervisorConfig | None = None,
         clock=None,
+        compiled: bool | None = None,
     ):
         self.primary, self.fallback = primary, fallback
         self.cfg = cfg = config or SupervisorConfig()
@@ -81,6 +85,7 @@ class Supervisor:
         self.check_primary = PrimaryCheck(cfg, self.lo, self.hi, self.z_max_m)
         self.plans = PlanCheck(cfg.plan_consistency_m)
         self.battery = BatteryCheck(params, cfg, self.u_trim, self.pv)
+        self.kernels = StepKernels(cfg, self.comp, self.battery, compiled)
         self.modes = ModeMachine(cfg, callable(getattr(fallback, "handover", None)))
         self.shaper = ReferenceShaper(cfg)
         self._restore: dict = {}  # primary tuning changed during a run, restored by reset()
@@ -145,12 +150,12 @@ class Supervisor:
             self._preflight(t, x_meas, reference)
         own0 = time.perf_counter()
         wall0 = self.clock()
-        x, est_faults = self.estimate.check(t, x_meas)
+        x, est_faults, x_hat = self._estimate(t, x_meas)
         ref = self.shaper.safe(t, reference)
         p = _Primary()
         if "nonfinite_state" not in est_faults:  # no primary step without a finite estimate
-            p = self._solve_primary(t, x, ref)
-            ref = self._battery_limits(t, x, p.info) or ref
+            p = self._solve_primary(t, x, x_hat, ref)
+            ref = self._battery_limits(t, x, p.info, p.plan) or ref
         faults = est_faults + p.faults
 
         u_last = self.comp.history.last.copy()
@@ -179,13 +184,29 @@ class Supervisor:
         if x0.shape == (NX,) and np.all(np.isfinite(x0)):
             ref0 = self.shaper.safe(t, reference)
             t_hat, x_hat = self.comp.predict(t, x0) if self.cfg.delay_compensation else (t, x0)
-            self._primary_step(t_hat, x_hat, ref0, t)
+            _, info, _ = self._primary_step(t_hat, x_hat, ref0, t)
+            self.kernels.plan(x0, info, self.comp.history.last)  # builds the call for its plan
         self._initialised = True
 
-    def _solve_primary(self, t: float, x: np.ndarray, ref: Reference) -> _Primary:
-        """The primary's step from the delay-compensated state, timed on the deadline clock,
-        and its faults."""
-        t_hat, x_hat = self.comp.predict(t, x) if self.cfg.delay_compensation else (t, x)
+    def _estimate(self, t: float, x_meas) -> tuple[np.ndarray, list[str], np.ndarray | None]:
+        """(state to control from, faults of the estimate, x_hat(t + d) or None): for a finite
+        estimate the jump check's prediction and the delay prediction in one compiled call."""
+        x_meas = np.asarray(x_meas, float)
+        if x_meas.shape != (NX,) or not np.isfinite(x_meas).all():
+            return (*self.estimate.check(t, x_meas), None)
+        t_hat = t + self.comp.delay_s if self.cfg.delay_compensation else None
+        jump, x_hat = self.kernels.predict(t, x_meas, self.estimate.start(t), t_hat)
+        return (*self.estimate.check(t, x_meas, jump), x_hat)
+
+    def _solve_primary(self, t: float, x: np.ndarray, x_hat, ref: Reference) -> _Primary:
+        """The primary's step from the delay-compensated state ``x_hat`` (predicted here when
+        None), timed on the deadline clock, and its faults."""
+        if not self.cfg.delay_compensation:
+            t_hat, x_hat = t, x
+        elif x_hat is None:
+            t_hat, x_hat = self.comp.predict(t, x)
+        else:
+            t_hat = t + self.comp.delay_s
         ref_n = self.shaper.for_primary(ref)
         own = time.perf_counter()
         w0 = self.clock()
@@ -193,16 +214,20 @@ class Supervisor:
         injected = float(info.get("injected_latency_ms", 0.0))
         elapsed_ms = (self.clock() - w0) * 1e3 + injected
         wall_s = time.perf_counter() - own
+        plan = self.kernels.plan(x, info, self.comp.history.last)
         faults = exc_faults  # the step raised: nothing else to check
         if u is not None:
-            faults = exc_faults + self.check_primary(u, info, elapsed_ms)
+            envelope = None if plan is None else (plan.z_max_m, plan.tilt_max_rad)
+            faults = exc_faults + self.check_primary(u, info, elapsed_ms, envelope)
         if "deadline_miss" in faults:
             self._deadline_misses += 1
-        return _Primary(u, info, faults, elapsed_ms, injected, wall_s)
+        return _Primary(u, info, faults, elapsed_ms, injected, wall_s, plan)
 
-    def _battery_limits(self, t: float, x: np.ndarray, info: dict) -> Reference | None:
+    def _battery_limits(self, t: float, x: np.ndarray, info: dict,
+                        plan: PlanNumbers | None = None) -> Reference | None:  # fmt: skip
         """Start hold-and-land when the predicted SOC crosses the reserve or the predicted cell
-        voltage the cut-off; returns the landing reference when one started now."""
+        voltage the cut-off (``plan``'s when computed already); returns the landing reference
+        when one started now."""
         cfg = self.cfg
         started = None
         if cfg.battery_reserve_pct is not None and self.shaper.landing is None:
@@ -210,7 +235,7 @@ class Supervisor:
             if soc_pred < cfg.battery_reserve_pct:
                 started = self._start_landing(t, x, soc_pred)
         if self.shaper.landing is None and math.isfinite(self.v_min_cell_v):
-            v_pred = self.predicted_cell_voltage(x, info)
+            v_pred = plan.v_cell_min_v if plan is not None else self.predicted_cell_voltage(x, info)
             if v_pred < self.v_min_cell_v:
                 started = self._start_landing(t, x, float(x[ISOC]), "v_min_cell", v_pred)
         return started
@@ -263,12 +288,13 @@ class Supervisor:
             if str(info_f.get("status", "ok")) != "ok":
                 status += f";fallback_status:{info_f['status']}"
         u = self.modes.blend(t, u)
-        if u.shape != self.lo.shape or not np.all(np.isfinite(u)):
+        if u.shape != self.lo.shape or not np.isfinite(u).all():
             u = self.comp.history.last.copy()
             status += ";held_last_command"
-            if not np.all(np.isfinite(u)):
+            if not np.isfinite(u).all():
                 u = self.u_trim.copy()
-        return np.clip(u, self.lo, self.hi), status, info_f, fallback_s
+        # np.clip for a finite u (min/max: a third of np.clip's time on 4 entries)
+        return np.minimum(np.maximum(u, self.lo), self.hi), status, info_f, fallback_s
 
     def _within_battery_limits(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The fallback's throttle held to the primary's battery limits (``v_min_cell_v``,

@@ -1,0 +1,207 @@
+"""The supervisor's numeric work of one control period in two compiled calls (issue 11: its
+own work <= 0.1 ms a step).
+
+A Python call of a CasADi function costs ~50 us; the supervisor made some ten a period. Here
+the same equations (the model's ``step``, ``voltage``, ``rotation_matrix``, ``quat_mul``, the
+landing prediction of :mod:`.checks`) are merged into two functions, each called once a period
+through :class:`energympc.fastcall.FastFunction` (ctypes on preallocated buffers):
+
+- before the primary's step, :func:`pre_function`: the estimate check's one-period prediction
+  from the last accepted state and its distances to the measurement (position, velocity,
+  attitude angle), and the delay-compensated state x_hat(t + d) the primary solves from;
+- after it, :func:`post_function`: the plan's highest NED z and largest tilt (the envelope
+  check), and the loaded pack voltages of the battery check (present state under the last
+  command, end of a landing started one horizon from now, every node of the plan).
+
+Two calls, not one: the plan is the primary's answer to x_hat. The inputs of a prediction are
+padded to a fixed number of sub-steps (dt = 0 pads, as in :mod:`energympc.delay`); an interval
+that needs more, a plan of another shape or a non-finite estimate take the general path of the
+checks (same numbers, slower).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from ..delay import DelayCompensator, propagate_expr
+from ..fastcall import FastFunction
+from ..model import NP, NU, NX, NX_BASE, get_model, quat_conj, quat_mul, rotation_matrix
+from .checks import BatteryCheck, landing_voltage_function
+from .config import SupervisorConfig
+from .shaping import landing_time_s
+
+# Sub-steps of each compiled prediction. One period (20 ms) and the input delay (28 ms) take
+# 3-4 sub-steps of <= 10 ms (one more per command switch inside the interval).
+PRE_SEGMENTS = 6
+
+
+def _unit_quaternion(x):
+    """x with its quaternion normalised (as :meth:`energympc.delay.DelayCompensator.propagate`)."""
+    q = x[9:13]
+    return ca.vertcat(x[:9], q / ca.norm_2(q), x[13:])
+
+
+def jump_distances(x_meas, x_pred):
+    """(|p_meas - p_pred| [m], |v_meas - v_pred| [m/s], rotation angle between the attitudes
+    [rad]: 2 acos |w| of q_pred^-1 o q_meas, :func:`energympc.quaternion.angle_error_rad`)."""
+    dq = quat_mul(quat_conj(x_pred[9:13]), x_meas[9:13])
+    return ca.vertcat(
+        ca.norm_2(x_meas[6:9] - x_pred[6:9]),
+        ca.norm_2(x_meas[0:3] - x_pred[0:3]),
+        2 * ca.acos(ca.fmin(ca.fabs(dq[0]), 1.0)),
+    )
+
+
+@lru_cache(maxsize=8)
+def plan_envelope(nx: int, n: int) -> ca.Function:
+    """X (nx, n) -> (highest NED z [m], largest tilt [rad]) over the nodes (columns) of a plan;
+    the tilt is the angle between the body z axis and down, acos R(q)[2, 2]
+    (:func:`energympc.quaternion.tilt_rad`)."""
+    X = ca.SX.sym("X", nx, n)
+    tilts = [ca.acos(ca.fmin(ca.fmax(rotation_matrix(X[9:13, k])[2, 2], -1.0), 1.0))
+             for k in range(n)]  # fmt: skip
+    return ca.Function("sup_envelope", [X], [ca.mmax(X[8, :]), ca.mmax(ca.vertcat(*tilts))])
+
+
+@lru_cache(maxsize=2)
+def pre_function(segments: int = PRE_SEGMENTS) -> ca.Function:
+    """(x_meas, x_last, U_check (4, K), DT_check (1, K), U_delay, DT_delay, p) -> (x_pred: the
+    state at the measurement's time from x_last, x_hat: the state a delay after it from x_meas
+    (both normalised), jump: :func:`jump_distances` of x_meas from x_pred)."""
+    x_meas, x_last, p = ca.MX.sym("x_meas", NX), ca.MX.sym("x_last", NX), ca.MX.sym("p", NP)
+    Uc, DTc = ca.MX.sym("U_check", NU, segments), ca.MX.sym("DT_check", 1, segments)
+    Ud, DTd = ca.MX.sym("U_delay", NU, segments), ca.MX.sym("DT_delay", 1, segments)
+    x_pred = _unit_quaternion(propagate_expr(x_last, Uc, DTc, p))
+    x_hat = _unit_quaternion(propagate_expr(x_meas, Ud, DTd, p))
+    return ca.Function(f"sup_pre_{segments}", [x_meas, x_last, Uc, DTc, Ud, DTd, p],
+                       [x_pred, x_hat, jump_distances(x_meas, x_pred)],
+                       ["x_meas", "x_last", "U_check", "DT_check", "U_delay", "DT_delay", "p"],
+                       ["x_pred", "x_hat", "jump"])  # fmt: skip
+
+
+@lru_cache(maxsize=8)
+def post_function(n_rc: int, n: int) -> ca.Function:
+    """(x, u_last, X (14 + n_rc, n), U (4, n), p, us (2), de, T_land) -> (v: pack terminal
+    voltages [V] of x under u_last, of the landing prediction
+    (:func:`.checks.landing_voltage_function`) and of the n plan nodes under their inputs;
+    z_max [m], tilt_max [rad]: :func:`plan_envelope` of X)."""
+    x, u_last, p = ca.MX.sym("x", NX), ca.MX.sym("u_last", NU), ca.MX.sym("p", NP)
+    X, U = ca.MX.sym("X", NX_BASE + n_rc, n), ca.MX.sym("U", NU, n)
+    us, de, T = ca.MX.sym("us", 2), ca.MX.sym("de"), ca.MX.sym("T_land")
+    v = ca.vertcat(get_model().voltage(x, u_last, p),
+                   landing_voltage_function()(x, p, us, de, T),
+                   get_model(n_rc).voltage.map(n)(X, U, p).T)  # fmt: skip
+    z_max, tilt_max = plan_envelope(NX_BASE + n_rc, n)(X)
+    return ca.Function(f"sup_post_{n_rc}_{n}", [x, u_last, X, U, p, us, de, T],
+                       [v, z_max, tilt_max],
+                       ["x", "u_last", "X", "U", "p", "us", "de", "T_land"],
+                       ["v", "z_max", "tilt_max"])  # fmt: skip
+
+
+@dataclass
+class PlanNumbers:
+    """What the post call says of one plan: its highest NED z [m], largest tilt [rad], and the
+    lowest predicted loaded cell voltage [V] (:meth:`.checks.BatteryCheck.cell_voltage_v`)."""
+
+    z_max_m: float
+    tilt_max_rad: float
+    v_cell_min_v: float
+
+
+class StepKernels:
+    """The two compiled calls of one period, on the supervisor's delay compensator ``comp`` and
+    battery check ``battery``; ``compiled=False`` calls the same CasADi functions instead (also
+    the fallback without a compiler)."""
+
+    def __init__(self, cfg: SupervisorConfig, comp: DelayCompensator, battery: BatteryCheck,
+                 compiled: bool | None = None):  # fmt: skip
+        self.cfg, self.comp, self.battery, self.compiled = cfg, comp, battery, compiled
+        self.pre = fc = FastFunction(pre_function(), compiled)
+        fc.arg["p"][:] = comp.pv
+        # the buffers, looked up once (rows of U: sub-steps)
+        a, r = fc.arg, fc.res
+        self._check = (a["U_check"].T, a["DT_check"], a["x_last"])
+        self._delay = (a["U_delay"].T, a["DT_delay"])
+        self._x_meas, self._jump, self._x_hat = a["x_meas"], r["jump"], r["x_hat"]
+        self._post: dict[tuple[int, int], tuple] = {}
+
+    def post(self, n_rc: int, n: int) -> FastFunction:
+        """The post call for plans of ``n`` nodes of ``14 + n_rc`` states (built once)."""
+        return self._post_buffers(n_rc, n)[0]
+
+    def _post_buffers(self, n_rc: int, n: int) -> tuple:
+        bufs = self._post.get((n_rc, n))
+        if bufs is None:
+            fc = FastFunction(post_function(n_rc, n), self.compiled)
+            a, r, b = fc.arg, fc.res, self.battery
+            a["p"][:] = b.pv
+            a["us"][:] = b.u_trim[:2]
+            a["de"][:] = b.d_eff_hover
+            bufs = (fc, a["X"].T, a["U"].T, a["x"], a["u_last"], a["T_land"], r["v"],
+                    r["z_max"], r["tilt_max"])  # fmt: skip
+            self._post[(n_rc, n)] = bufs
+        return bufs
+
+    def predict(self, t: float, x_meas: np.ndarray, start: tuple | None, t_hat: float | None):
+        """One call for the estimate check and the delay prediction, from a finite ``x_meas``
+        at ``t``: ``start`` = (t0, x0) the check predicts from (None: no check), ``t_hat`` the
+        time of the delay prediction (None: none). Returns (jump distances (dp [m], dv [m/s],
+        da [rad]) or None, x_hat or None): None where this call could not do it (more
+        sub-steps than it holds), or was not asked."""
+        comp = self.comp
+        check = delay = False
+        if start is not None:
+            U, DT, x_last = self._check
+            check = comp.fill(start[0], t, U, DT)
+            if check:
+                x_last[:] = start[1]
+        if t_hat is not None and t_hat > t:
+            delay = comp.fill(t, t_hat, *self._delay)
+        if not (check or delay):
+            return None, None
+        self._x_meas[:] = x_meas
+        self.pre.call()
+        return (self._jump.tolist() if check else None,
+                self._x_hat.copy() if delay else None)  # fmt: skip
+
+    def plan(self, x: np.ndarray, info: dict, u_last: np.ndarray) -> PlanNumbers | None:
+        """One call for the envelope and battery checks of the plan in ``info`` (``predicted_x``
+        (n, 14 + n_rc), ``predicted_u`` (n - 1 or more, 4) or none: ``u_last`` throughout,
+        ``predicted_t``) from the finite state ``x``; None without a plan of that form."""
+        px = info.get("predicted_x")
+        if px is None:
+            return None
+        px = np.asarray(px, float)
+        if px.ndim != 2 or px.shape[0] < 1 or not 0 <= px.shape[1] - NX_BASE <= NX - NX_BASE:
+            return None
+        n = px.shape[0]
+        pu = info.get("predicted_u")
+        if pu is not None:
+            pu = np.asarray(pu, float)
+            if pu.ndim != 2 or pu.shape[1] != NU or pu.shape[0] < max(n - 1, 1):
+                return None
+        fc, X, U, xb, ub, T, v, z_max, tilt_max = self._post_buffers(px.shape[1] - NX_BASE, n)
+        X[...] = px
+        if pu is None:
+            U[...] = u_last
+        elif pu.shape[0] >= n:
+            U[...] = pu[:n]
+        else:  # node k flies predicted_u[k]; the last node (without one) the last input
+            U[:-1] = pu
+            U[-1] = pu[-1]
+        pt = info.get("predicted_t")
+        horizon = float(pt[-1] - pt[0]) if pt is not None and len(pt) > 1 else 0.0
+        xb[:] = x
+        ub[:] = u_last
+        T[0] = horizon + landing_time_s(x, self.cfg)
+        fc.call()
+        if np.isfinite(v).all():
+            v_min = float(v.min())
+        else:  # as BatteryCheck.cell_voltage_v: non-finite plan voltages are left out
+            w = v[2:]
+            v_min = min([float(v[0]), float(v[1]), *w[np.isfinite(w)].tolist()])
+        return PlanNumbers(float(z_max[0]), float(tilt_max[0]), v_min / self.battery.cells)
