@@ -29,7 +29,11 @@ import os
 import casadi as ca
 import numpy as np
 
-from .codegen import c_source, compile_shared
+from .codegen import DEFAULT_FLAGS, c_source, compile_shared
+
+# No fused multiply-add contraction: the compiled call then gives the CasADi virtual machine's
+# numbers bit for bit (each a + b * c rounded twice, as the VM does), not ~1e-16 apart.
+FLAGS = (*DEFAULT_FLAGS, "-ffp-contract=off")
 
 
 class FastFunction:
@@ -41,10 +45,10 @@ class FastFunction:
     ``arg["A"].T[...] = B``); a row or column vector is a 1-D array. Write the inputs,
     call, read the outputs (overwritten by the next call). ``compiled`` says which path runs:
     the generated C through ctypes (True) or the CasADi function (False, no compiler or
-    ``compiled=False``).
+    ``compiled=False``); ``flags``: the compiler's (default :data:`FLAGS`).
     """
 
-    def __init__(self, f: ca.Function, compiled: bool | None = None):
+    def __init__(self, f: ca.Function, compiled: bool | None = None, flags: tuple = FLAGS):
         self.f = f
         self.name = f.name()
         n_in, n_out = f.n_in(), f.n_out()
@@ -62,7 +66,7 @@ class FastFunction:
         if compiled is None:
             compiled = os.environ.get("ENERGYMPC_NO_CODEGEN") != "1"
         if compiled:
-            so = _library(f)
+            so = _library(f, tuple(flags))
             if so is not None:
                 self._load(so)
         self.compiled = self._lib is not None
@@ -118,16 +122,17 @@ class FastFunction:
             buf[:] = np.asarray(r, float).ravel(order="F")
 
 
-# id(f) -> (f, path of its library or None): generating and hashing the C source costs
-# milliseconds, so it is done once per function and process (f is kept: its id stays unique)
-_LIBRARIES: dict[int, tuple[ca.Function, str | None]] = {}
+# (id(f), flags) -> (f, path of its library or None): generating and hashing the C source
+# costs milliseconds, so it is done once per function and process (f is kept: its id stays
+# unique)
+_LIBRARIES: dict[tuple[int, tuple], tuple[ca.Function, str | None]] = {}
 
 
-def _library(f: ca.Function) -> str | None:
-    hit = _LIBRARIES.get(id(f))
+def _library(f: ca.Function, flags: tuple) -> str | None:
+    hit = _LIBRARIES.get((id(f), flags))
     if hit is None:
-        so = compile_shared(c_source([f], f.name()), f.name())
-        hit = _LIBRARIES[id(f)] = (f, None if so is None else str(so))
+        so = compile_shared(c_source([f], f.name()), f.name(), flags)
+        hit = _LIBRARIES[(id(f), flags)] = (f, None if so is None else str(so))
     return hit[1]
 
 

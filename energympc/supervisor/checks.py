@@ -84,11 +84,12 @@ class EstimateCheck:
         ``jump_attitude_deg`` off the prediction from the previous period's (finite) estimate;
         ``nonfinite_state`` (then dead reckoning from the last finite estimate). ``jump``: the
         distances (dp [m], dv [m/s], da [rad]) of ``x_meas`` from the prediction from
-        :meth:`start`, when already computed (:mod:`.kernels`); else ``propagate`` predicts."""
+        :meth:`start`, when already computed (:mod:`.kernels`, for a finite ``x_meas`` of the
+        right shape); else ``propagate`` predicts."""
         cfg = self.cfg
         x_meas = np.asarray(x_meas, float)
         faults = []
-        if x_meas.shape != (NX,) or not np.isfinite(x_meas).all():
+        if jump is None and (x_meas.shape != (NX,) or not np.isfinite(x_meas).all()):
             faults.append("nonfinite_state")
             if self.last_x is None:
                 return hover_state(), faults
@@ -125,12 +126,12 @@ class PrimaryCheck:
         self.cfg, self.lo, self.hi, self.z_max_m = cfg, lo, hi, z_max_m
         self._lo_tol, self._hi_tol = lo - cfg.bound_tol, hi + cfg.bound_tol
 
-    def __call__(self, u, info: dict, elapsed_ms: float, envelope=None) -> list[str]:
+    def __call__(self, u, info: dict, elapsed_ms: float, numbers=None) -> list[str]:
         """``deadline_miss`` (``elapsed_ms`` over the deadline), ``solver:<status>``,
         ``nonfinite_command``, ``bound_violation``, ``nonfinite_plan``,
         ``plan_out_of_envelope`` (above ``z_max_m``, or tilted over ``plan_max_tilt_deg``).
-        ``envelope``: the plan's (highest NED z [m], largest tilt [rad]) when already computed
-        (:mod:`.kernels`)."""
+        ``numbers``: the same tests of ``u`` and of the plan, already computed
+        (:class:`.kernels.PlanNumbers` of this ``u`` and ``info``)."""
         cfg = self.cfg
         faults = []
         if elapsed_ms > cfg.deadline_ms:
@@ -139,21 +140,31 @@ class PrimaryCheck:
         if not info.get("ok", status == "ok") or status != "ok":
             faults.append(f"solver:{status}")
         u = np.asarray(u, float).reshape(-1)
-        if u.shape != self.lo.shape or not np.isfinite(u).all():
+        if numbers is None or numbers.u_finite is None:
+            finite = u.shape == self.lo.shape and np.isfinite(u).all()
+            outside = finite and ((u < self._lo_tol).any() or (u > self._hi_tol).any())
+        else:
+            finite, outside = u.shape == self.lo.shape and numbers.u_finite, numbers.u_outside
+        if not finite:
             faults.append("nonfinite_command")
-        elif (u < self._lo_tol).any() or (u > self._hi_tol).any():
+        elif outside:
             faults.append("bound_violation")
         px = info.get("predicted_x")
-        if px is not None:
+        if px is None:
+            return faults
+        if numbers is not None:
+            finite, z_tilt = numbers.plan_finite, (numbers.z_max_m, numbers.tilt_max_rad)
+        else:
             px = np.asarray(px, float)
-            if not np.isfinite(px).all():
-                faults.append("nonfinite_plan")
-            elif px.shape[0]:
-                if envelope is None:
-                    envelope = (px[:, 8].max(), quat.tilt_rad(px[:, 9:13]).max())
-                if (envelope[0] > self.z_max_m + 0.05
-                        or math.degrees(envelope[1]) > cfg.plan_max_tilt_deg):  # fmt: skip
-                    faults.append("plan_out_of_envelope")
+            finite, z_tilt = bool(np.isfinite(px).all()), None
+            if finite and px.shape[0]:
+                z_tilt = (px[:, 8].max(), quat.tilt_rad(px[:, 9:13]).max())
+        if not finite:
+            faults.append("nonfinite_plan")
+        elif z_tilt is not None and (
+            z_tilt[0] > self.z_max_m + 0.05 or math.degrees(z_tilt[1]) > cfg.plan_max_tilt_deg
+        ):
+            faults.append("plan_out_of_envelope")
         return faults
 
 
@@ -185,11 +196,12 @@ class PlanCheck:
         b = np.stack([np.interp(tt, t0, x0[:, j]) for j in range(6, 9)], axis=1)
         return float(np.max(np.linalg.norm(a - b, axis=1))) <= self.tol_m
 
-    def remember(self, info: dict) -> None:
-        """Keep this period's plan (when finite) for the next comparison."""
+    def remember(self, info: dict, finite: bool | None = None) -> None:
+        """Keep this period's plan (when finite: ``finite``, tested here when None) for the next
+        comparison."""
         if "predicted_x" in info and info.get("predicted_t") is not None:
             px = np.asarray(info["predicted_x"], float)
-            if np.isfinite(px).all():
+            if np.isfinite(px).all() if finite is None else finite:
                 self.prev = (np.asarray(info["predicted_t"], float), px)
 
 
@@ -205,27 +217,40 @@ def _voltage_map(n_rc: int, n: int) -> ca.Function:
 
 
 @lru_cache(maxsize=1)
-def landing_voltage_function() -> ca.Function:
-    """(x, p, servo commands (2), hover effective throttle, T [s]) -> pack terminal voltage [V]
-    after hovering for T from the battery state of x: the model's RK4 (4 steps: the pack's time
-    constants are >= 30 s), the commands re-trimmed to the pack voltage at every step (the
-    exact inverse of the voltage-dependent propulsion). Symbolic (SX): also called inside the
-    supervisor's compiled step (:mod:`.kernels`)."""
-    x, p = ca.SX.sym("x", NX), ca.SX.sym("p", NP)
-    us, de, T = ca.SX.sym("us", 2), ca.SX.sym("de"), ca.SX.sym("T")
-    bs = battery_symbols(p)
+def _landing_parts() -> tuple[ca.Function, ca.Function]:
+    """(quarter, trimmed): one RK4 step of the pack while the vehicle hovers held still, the
+    commands trimmed to the pack voltage at its start (xl, p, servo commands (2), hover
+    effective throttle, h [s]) -> xl; and the pack terminal voltage at that trim (xl, p, de)."""
+    xl, p = ca.SX.sym("xl", NX), ca.SX.sym("p", NP)
+    us, de, h = ca.SX.sym("us", 2), ca.SX.sym("de"), ca.SX.sym("h")
+    soc, v_rc = battery_state(xl)
+    d, dd, v, _ = propulsion.pack_state_for_effective(de, 0.0, soc, v_rc, battery_symbols(p))
+    xn = get_model().step(xl, ca.vertcat(us, d, dd), p, ca.DM.zeros(3), h)
+    held = ca.vertcat(xl[:ISOC], xn[ISOC:])  # the vehicle held still, the pack moves on
+    return (ca.Function("sup_landing_quarter", [xl, p, us, de, h], [held]),
+            ca.Function("sup_landing_trimmed", [xl, p, de], [v]))  # fmt: skip
 
-    def trim(xx):
-        soc, v_rc = battery_state(xx)
-        return propulsion.pack_state_for_effective(de, 0.0, soc, v_rc, bs)
 
-    step = get_model().step
+def landing_voltage_expr(x, p, us, de, T):
+    """Pack terminal voltage [V] after hovering for T from the battery state of x: the
+    model's RK4 (4 steps: the pack's time constants are >= 30 s), the commands re-trimmed to
+    the pack voltage at every step (the exact inverse of the voltage-dependent propulsion).
+    SX arguments inline the steps; MX ones call them (small compiled code, supervisor.kernels)."""
+    quarter, trimmed = _landing_parts()
     xl = x
     for _ in range(4):
-        d, dd, _, _ = trim(xl)
-        xn = step(xl, ca.vertcat(us, d, dd), p, ca.DM.zeros(3), T / 4)
-        xl = ca.vertcat(x[:ISOC], xn[ISOC:])  # the vehicle held still, the pack moves on
-    return ca.Function("sup_landing_voltage", [x, p, us, de, T], [trim(xl)[2]])
+        xl = quarter(xl, p, us, de, T / 4)
+    return trimmed(xl, p, de)
+
+
+@lru_cache(maxsize=1)
+def landing_voltage_function() -> ca.Function:
+    """(x, p, servo commands (2), hover effective throttle, T [s]) -> pack terminal voltage [V]
+    after hovering for T from the battery state of x (:func:`landing_voltage_expr`)."""
+    x, p = ca.SX.sym("x", NX), ca.SX.sym("p", NP)
+    us, de, T = ca.SX.sym("us", 2), ca.SX.sym("de"), ca.SX.sym("T")
+    return ca.Function("sup_landing_voltage", [x, p, us, de, T],
+                       [landing_voltage_expr(x, p, us, de, T)])  # fmt: skip
 
 
 @lru_cache(maxsize=1)

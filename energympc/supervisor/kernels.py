@@ -21,6 +21,7 @@ checks (same numbers, slower).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -30,7 +31,7 @@ import numpy as np
 from ..delay import DelayCompensator, propagate_expr
 from ..fastcall import FastFunction
 from ..model import NP, NU, NX, NX_BASE, get_model, quat_conj, quat_mul, rotation_matrix
-from .checks import BatteryCheck, landing_voltage_function
+from .checks import BatteryCheck, landing_voltage_expr
 from .config import SupervisorConfig
 from .shaping import landing_time_s
 
@@ -70,13 +71,15 @@ def plan_envelope(nx: int, n: int) -> ca.Function:
 @lru_cache(maxsize=2)
 def pre_function(segments: int = PRE_SEGMENTS) -> ca.Function:
     """(x_meas, x_last, U_check (4, K), DT_check (1, K), U_delay, DT_delay, p) -> (x_pred: the
-    state at the measurement's time from x_last, x_hat: the state a delay after it from x_meas
-    (both normalised), jump: :func:`jump_distances` of x_meas from x_pred)."""
+    state at the measurement's time from x_last (normalised), x_hat: the state a delay after it
+    from x_meas (its quaternion normalised by the caller, with numpy as
+    :meth:`energympc.delay.DelayCompensator.propagate`: the same bits), jump:
+    :func:`jump_distances` of x_meas from x_pred)."""
     x_meas, x_last, p = ca.MX.sym("x_meas", NX), ca.MX.sym("x_last", NX), ca.MX.sym("p", NP)
     Uc, DTc = ca.MX.sym("U_check", NU, segments), ca.MX.sym("DT_check", 1, segments)
     Ud, DTd = ca.MX.sym("U_delay", NU, segments), ca.MX.sym("DT_delay", 1, segments)
     x_pred = _unit_quaternion(propagate_expr(x_last, Uc, DTc, p))
-    x_hat = _unit_quaternion(propagate_expr(x_meas, Ud, DTd, p))
+    x_hat = propagate_expr(x_meas, Ud, DTd, p)
     return ca.Function(f"sup_pre_{segments}", [x_meas, x_last, Uc, DTc, Ud, DTd, p],
                        [x_pred, x_hat, jump_distances(x_meas, x_pred)],
                        ["x_meas", "x_last", "U_check", "DT_check", "U_delay", "DT_delay", "p"],
@@ -85,31 +88,46 @@ def pre_function(segments: int = PRE_SEGMENTS) -> ca.Function:
 
 @lru_cache(maxsize=8)
 def post_function(n_rc: int, n: int) -> ca.Function:
-    """(x, u_last, X (14 + n_rc, n), U (4, n), p, us (2), de, T_land) -> (v: pack terminal
-    voltages [V] of x under u_last, of the landing prediction
-    (:func:`.checks.landing_voltage_function`) and of the n plan nodes under their inputs;
-    z_max [m], tilt_max [rad]: :func:`plan_envelope` of X)."""
+    """(x, u_last, X (14 + n_rc, n), U (4, n), u (4), u_lo, u_hi, p, us (2), de, T_land) ->
+
+    - v: pack terminal voltages [V] of x under u_last, of the landing prediction
+      (:func:`.checks.landing_voltage_expr`) and of the n plan nodes under their inputs;
+    - out: z_max [m], tilt_max [rad] of X (:func:`plan_envelope`); the lowest and the sum of v
+      (the sum is finite when every entry is: then the lowest is the battery check's); 1 if
+      every entry of X is finite (else 0); 1 if u is finite; 1 if u is outside [u_lo, u_hi].
+    """
     x, u_last, p = ca.MX.sym("x", NX), ca.MX.sym("u_last", NU), ca.MX.sym("p", NP)
     X, U = ca.MX.sym("X", NX_BASE + n_rc, n), ca.MX.sym("U", NU, n)
+    u, lo, hi = ca.MX.sym("u", NU), ca.MX.sym("u_lo", NU), ca.MX.sym("u_hi", NU)
     us, de, T = ca.MX.sym("us", 2), ca.MX.sym("de"), ca.MX.sym("T_land")
-    v = ca.vertcat(get_model().voltage(x, u_last, p),
-                   landing_voltage_function()(x, p, us, de, T),
+    v = ca.vertcat(get_model().voltage(x, u_last, p), landing_voltage_expr(x, p, us, de, T),
                    get_model(n_rc).voltage.map(n)(X, U, p).T)  # fmt: skip
     z_max, tilt_max = plan_envelope(NX_BASE + n_rc, n)(X)
-    return ca.Function(f"sup_post_{n_rc}_{n}", [x, u_last, X, U, p, us, de, T],
-                       [v, z_max, tilt_max],
-                       ["x", "u_last", "X", "U", "p", "us", "de", "T_land"],
-                       ["v", "z_max", "tilt_max"])  # fmt: skip
+    out = ca.vertcat(z_max, tilt_max, ca.mmin(v), ca.sum1(v), _all_finite(X), _all_finite(u),
+                     ca.mmax(ca.vertcat(u < lo, u > hi)))  # fmt: skip
+    return ca.Function(f"sup_post_{n_rc}_{n}", [x, u_last, X, U, u, lo, hi, p, us, de, T],
+                       [v, out], ["x", "u_last", "X", "U", "u", "u_lo", "u_hi", "p", "us", "de",
+                                  "T_land"], ["v", "out"])  # fmt: skip
+
+
+def _all_finite(A):
+    """1 when every entry of ``A`` is finite (|a| < inf is false for inf and nan), else 0."""
+    return ca.mmin(ca.fabs(ca.vec(A)) < ca.inf)
 
 
 @dataclass
 class PlanNumbers:
-    """What the post call says of one plan: its highest NED z [m], largest tilt [rad], and the
-    lowest predicted loaded cell voltage [V] (:meth:`.checks.BatteryCheck.cell_voltage_v`)."""
+    """What the post call says of one step of the primary: its plan's highest NED z [m],
+    largest tilt [rad], whether the plan is finite, the lowest predicted loaded cell voltage [V]
+    (:meth:`.checks.BatteryCheck.cell_voltage_v`); whether its command is finite and outside
+    the bounds (+ ``bound_tol``) (None: command not checked here)."""
 
     z_max_m: float
     tilt_max_rad: float
+    plan_finite: bool
     v_cell_min_v: float
+    u_finite: bool | None = None
+    u_outside: bool | None = None
 
 
 class StepKernels:
@@ -118,8 +136,9 @@ class StepKernels:
     the fallback without a compiler)."""
 
     def __init__(self, cfg: SupervisorConfig, comp: DelayCompensator, battery: BatteryCheck,
-                 compiled: bool | None = None):  # fmt: skip
+                 lo: np.ndarray, hi: np.ndarray, compiled: bool | None = None):  # fmt: skip
         self.cfg, self.comp, self.battery, self.compiled = cfg, comp, battery, compiled
+        self.lo_tol, self.hi_tol = lo - cfg.bound_tol, hi + cfg.bound_tol  # as PrimaryCheck
         self.pre = fc = FastFunction(pre_function(), compiled)
         fc.arg["p"][:] = comp.pv
         # the buffers, looked up once (rows of U: sub-steps)
@@ -141,8 +160,10 @@ class StepKernels:
             a["p"][:] = b.pv
             a["us"][:] = b.u_trim[:2]
             a["de"][:] = b.d_eff_hover
-            bufs = (fc, a["X"].T, a["U"].T, a["x"], a["u_last"], a["T_land"], r["v"],
-                    r["z_max"], r["tilt_max"])  # fmt: skip
+            a["u_lo"][:] = self.lo_tol
+            a["u_hi"][:] = self.hi_tol
+            bufs = (fc, a["X"].T, a["U"].T, a["x"], a["u_last"], a["T_land"], a["u"], r["v"],
+                    r["out"])  # fmt: skip
             self._post[(n_rc, n)] = bufs
         return bufs
 
@@ -165,13 +186,17 @@ class StepKernels:
             return None, None
         self._x_meas[:] = x_meas
         self.pre.call()
-        return (self._jump.tolist() if check else None,
-                self._x_hat.copy() if delay else None)  # fmt: skip
+        x_hat = None
+        if delay:
+            x_hat = self._x_hat.copy()
+            x_hat[9:13] /= np.linalg.norm(x_hat[9:13])
+        return (self._jump.tolist() if check else None), x_hat
 
-    def plan(self, x: np.ndarray, info: dict, u_last: np.ndarray) -> PlanNumbers | None:
+    def plan(self, x: np.ndarray, info: dict, u_last: np.ndarray, u=None) -> PlanNumbers | None:
         """One call for the envelope and battery checks of the plan in ``info`` (``predicted_x``
         (n, 14 + n_rc), ``predicted_u`` (n - 1 or more, 4) or none: ``u_last`` throughout,
-        ``predicted_t``) from the finite state ``x``; None without a plan of that form."""
+        ``predicted_t``) from the finite state ``x``, and the primary's command ``u`` (when it
+        has 4 entries); None without a plan of that form."""
         px = info.get("predicted_x")
         if px is None:
             return None
@@ -184,7 +209,13 @@ class StepKernels:
             pu = np.asarray(pu, float)
             if pu.ndim != 2 or pu.shape[1] != NU or pu.shape[0] < max(n - 1, 1):
                 return None
-        fc, X, U, xb, ub, T, v, z_max, tilt_max = self._post_buffers(px.shape[1] - NX_BASE, n)
+        fc, X, U, xb, ub, T, uc, v, out = self._post_buffers(px.shape[1] - NX_BASE, n)
+        if u is not None:
+            u = np.asarray(u, float).reshape(-1)
+            if u.shape == (NU,):
+                uc[:] = u
+            else:
+                u = None
         X[...] = px
         if pu is None:
             U[...] = u_last
@@ -199,9 +230,11 @@ class StepKernels:
         ub[:] = u_last
         T[0] = horizon + landing_time_s(x, self.cfg)
         fc.call()
-        if np.isfinite(v).all():
-            v_min = float(v.min())
-        else:  # as BatteryCheck.cell_voltage_v: non-finite plan voltages are left out
-            w = v[2:]
+        z_max, tilt_max, v_min, v_sum, x_finite, u_finite, u_outside = out.tolist()
+        if not math.isfinite(v_sum):  # as BatteryCheck.cell_voltage_v: non-finite plan
+            w = v[2:]  # voltages are left out (and Python's min of the rest)
             v_min = min([float(v[0]), float(v[1]), *w[np.isfinite(w)].tolist()])
-        return PlanNumbers(float(z_max[0]), float(tilt_max[0]), v_min / self.battery.cells)
+        if u is None:
+            return PlanNumbers(z_max, tilt_max, x_finite == 1.0, v_min / self.battery.cells)
+        return PlanNumbers(z_max, tilt_max, x_finite == 1.0, v_min / self.battery.cells,
+                           u_finite == 1.0, u_outside == 1.0)  # fmt: skip

@@ -85,7 +85,7 @@ class Supervisor:
         self.check_primary = PrimaryCheck(cfg, self.lo, self.hi, self.z_max_m)
         self.plans = PlanCheck(cfg.plan_consistency_m)
         self.battery = BatteryCheck(params, cfg, self.u_trim, self.pv)
-        self.kernels = StepKernels(cfg, self.comp, self.battery, compiled)
+        self.kernels = StepKernels(cfg, self.comp, self.battery, self.lo, self.hi, compiled)
         self.modes = ModeMachine(cfg, callable(getattr(fallback, "handover", None)))
         self.shaper = ReferenceShaper(cfg)
         self._restore: dict = {}  # primary tuning changed during a run, restored by reset()
@@ -152,10 +152,11 @@ class Supervisor:
         wall0 = self.clock()
         x, est_faults, x_hat = self._estimate(t, x_meas)
         ref = self.shaper.safe(t, reference)
-        p = _Primary()
         if "nonfinite_state" not in est_faults:  # no primary step without a finite estimate
             p = self._solve_primary(t, x, x_hat, ref)
             ref = self._battery_limits(t, x, p.info, p.plan) or ref
+        else:
+            p = _Primary()
         faults = est_faults + p.faults
 
         u_last = self.comp.history.last.copy()
@@ -172,7 +173,7 @@ class Supervisor:
         if self.modes.mode == NMPC and not faults:
             self.shaper.integrate(t, x, ref)
         self.estimate.accept(t, x, est_faults)
-        self.plans.remember(p.info)
+        self.plans.remember(p.info, None if p.plan is None else p.plan.plan_finite)
         own_ms = (time.perf_counter() - own0 - p.wall_s - fallback_s) * 1e3
         return u, self._info(status, faults, p, info_f, step_ms, latency_ms, own_ms)
 
@@ -214,11 +215,10 @@ class Supervisor:
         injected = float(info.get("injected_latency_ms", 0.0))
         elapsed_ms = (self.clock() - w0) * 1e3 + injected
         wall_s = time.perf_counter() - own
-        plan = self.kernels.plan(x, info, self.comp.history.last)
+        plan = self.kernels.plan(x, info, self.comp.history.last, u)
         faults = exc_faults  # the step raised: nothing else to check
         if u is not None:
-            envelope = None if plan is None else (plan.z_max_m, plan.tilt_max_rad)
-            faults = exc_faults + self.check_primary(u, info, elapsed_ms, envelope)
+            faults = exc_faults + self.check_primary(u, info, elapsed_ms, plan)
         if "deadline_miss" in faults:
             self._deadline_misses += 1
         return _Primary(u, info, faults, elapsed_ms, injected, wall_s, plan)

@@ -1,0 +1,229 @@
+"""The supervisor's compiled period (supervisor.kernels, energympc.fastcall): the ctypes path,
+the CasADi-Function path and the general per-part path of the checks give the same numbers, on
+random (seeded) states, plans and command histories; without a compiler it still works."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from energympc import quaternion as quat
+from energympc.delay import DelayCompensator, InputHistory
+from energympc.fastcall import FastFunction
+from energympc.model import ISOC, NU, NX, get_model, hover_trim, param_vector
+from energympc.parameters import load_constraints, load_params
+from energympc.supervisor import SupervisorConfig
+from energympc.supervisor.checks import BatteryCheck, PrimaryCheck
+from energympc.supervisor.kernels import PRE_SEGMENTS, StepKernels
+
+P = load_params()
+PV = param_vector(P)
+C = load_constraints()
+LO, HI = np.asarray(C.u_lower, float), np.asarray(C.u_upper, float)
+TRIM = np.clip(hover_trim(PV), LO, HI)
+CFG = SupervisorConfig()
+RNG_SEED = 11
+
+
+def random_state(rng, n_rc: int = NX - 14) -> np.ndarray:
+    """A flying state: position, velocity, rates, a tilted attitude, SOC and RC voltages."""
+    x = np.zeros(14 + n_rc)
+    x[0:3] = rng.uniform(-2, 2, 3)
+    x[3:6] = rng.uniform(-1, 1, 3)
+    x[6:9] = rng.uniform(-1, 1, 3) + (0, 0, -1.5)
+    x[9:13] = quat.from_euler(*rng.uniform(-0.6, 0.6, 3))
+    x[ISOC] = rng.uniform(20, 95)
+    x[14:] = rng.uniform(0, 0.05, n_rc)
+    return x
+
+
+def random_command(rng) -> np.ndarray:
+    return np.clip(TRIM + rng.uniform(-0.3, 0.3, NU) * (HI - LO), LO, HI)
+
+
+def compensator(rng, t_now: float) -> DelayCompensator:
+    """Commands sent every 20 ms up to ``t_now``, released 0..3 ms late (some late enough to be
+    held back behind the previous one)."""
+    comp = DelayCompensator(P)
+    comp.reset(TRIM)
+    for t in np.arange(0.0, t_now + 1e-9, 0.02):
+        comp.record(t, random_command(rng), rng.uniform(0.0, 0.003))
+    return comp
+
+
+def reference_propagate(comp: DelayCompensator, t0: float, x0: np.ndarray, t1: float):
+    """The prediction step by step through the model's CasADi ``step`` (no padding, no
+    compiled code): what every fast path must reproduce."""
+    x = np.array(x0, float)
+    for u, dt in comp.substeps(t0, t1):
+        x = np.asarray(get_model().step(x, u, PV, np.zeros(3), dt)).ravel()
+    x[9:13] /= np.linalg.norm(x[9:13])
+    return x
+
+
+def kernels(comp: DelayCompensator, compiled: bool) -> StepKernels:
+    battery = BatteryCheck(P, CFG, TRIM, PV)
+    return StepKernels(CFG, comp, battery, LO, HI, compiled=compiled)
+
+
+# --------------------------------------------------------------------------------------------
+def test_input_history_pieces_are_the_switch_times_and_the_inputs_in_force():
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(30):
+        h = InputHistory(np.zeros(4), keep_s=0.2)
+        t = 0.0
+        for _ in range(int(rng.integers(0, 30))):
+            # late and equal effect times included (held back to the previous one)
+            t += float(rng.choice([0.0, 1e-13, 0.004, 0.02]))
+            h.add(t - float(rng.choice([0.0, 0.01])), rng.normal(size=4))
+        for _ in range(10):
+            t0 = float(rng.uniform(-0.05, t + 0.05))
+            t1 = t0 + float(rng.uniform(0.0, 0.08))
+            cuts = [t0, *h.switch_times(t0, t1), t1]
+            expected = [(a, b, h.input_at(a)) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+            got = h.pieces(t0, t1)
+            assert [(a, b) for a, b, _ in got] == [(a, b) for a, b, _ in expected]
+            assert all(u is v for (_, _, u), (_, _, v) in zip(got, expected, strict=True))
+
+
+def test_prediction_and_jump_distances_agree_on_every_path():
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(8):
+        t = 0.5 + float(rng.uniform(0, 0.02))
+        comp = compensator(rng, t - 0.001)
+        fast, slow = kernels(comp, True), kernels(comp, False)
+        assert fast.pre.compiled and not slow.pre.compiled
+        x_last, x_meas = random_state(rng), random_state(rng)
+        t0, t_hat = t - 0.02, t + comp.delay_s
+        x_pred = reference_propagate(comp, t0, x_last, t)
+        x_hat = reference_propagate(comp, t, x_meas, t_hat)
+        jump = (np.linalg.norm(x_meas[6:9] - x_pred[6:9]),
+                np.linalg.norm(x_meas[0:3] - x_pred[0:3]),
+                float(quat.angle_error_rad(x_meas[9:13], x_pred[9:13])))  # fmt: skip
+        for k in (fast, slow):
+            j, xh = k.predict(t, x_meas, (t0, x_last), t_hat)
+            assert np.max(np.abs(xh - x_hat)) < 1e-10
+            assert np.max(np.abs(np.subtract(j, jump))) < 1e-10
+            assert np.max(np.abs(k.pre.res["x_pred"] - x_pred)) < 1e-10
+        # and the delay compensator's own (chunked, compiled) propagation
+        assert np.max(np.abs(comp.propagate(t, x_meas, t_hat) - x_hat)) < 1e-10
+        # an interval with more sub-steps than the call holds is left to the general path
+        long_ago = t - 0.011 * (PRE_SEGMENTS + 1)
+        j, xh = fast.predict(t, x_meas, (long_ago, x_last), t_hat)
+        assert j is None and np.max(np.abs(xh - x_hat)) < 1e-10
+        assert np.max(np.abs(comp.propagate(long_ago, x_last, t)
+                             - reference_propagate(comp, long_ago, x_last, t))) < 1e-10  # fmt: skip
+
+
+def plan_info(rng, n: int = 26, n_rc: int = 2, with_u: bool = True) -> dict:
+    px = np.array([random_state(rng, n_rc) for _ in range(n)])
+    info = {"predicted_x": px, "predicted_t": 0.5 + 0.08 * np.arange(n)}
+    if with_u:
+        info["predicted_u"] = np.array([random_command(rng) for _ in range(n - 1)])
+    return info
+
+
+@pytest.mark.parametrize("n_rc, with_u", [(2, True), (0, True), (2, False)])
+def test_plan_envelope_voltages_and_command_flags_agree_with_the_checks(n_rc, with_u):
+    rng = np.random.default_rng(RNG_SEED + n_rc)
+    comp = compensator(rng, 0.5)
+    fast, slow = kernels(comp, True), kernels(comp, False)
+    battery, primary = BatteryCheck(P, CFG, TRIM, PV), PrimaryCheck(CFG, LO, HI, C.z_max_m)
+    for i in range(6):
+        x, u_last = random_state(rng), random_command(rng)
+        info = plan_info(rng, n_rc=n_rc, with_u=with_u)
+        if i == 1:
+            info["predicted_x"][3, 8] = 0.3  # above the ground: out of the envelope
+        if i == 2:
+            info["predicted_x"][4, 9:13] = quat.from_euler(1.5, 0.0, 0.0)  # 86 deg tilt
+        if i == 3:
+            info["predicted_x"][5, 0] = np.nan  # a non-finite plan
+        u = {4: HI + 0.01, 5: np.r_[np.nan, TRIM[1:]]}.get(i, random_command(rng))
+        v_ref = battery.cell_voltage_v(x, info, u_last)  # the general path
+        faults_ref = primary(u, info, 1.0)
+        for k in (fast, slow):
+            nums = k.plan(x, info, u_last, u)
+            assert abs(nums.v_cell_min_v - v_ref) < 1e-10
+            assert primary(u, info, 1.0, nums) == faults_ref
+            px = info["predicted_x"]
+            assert nums.plan_finite == bool(np.all(np.isfinite(px)))
+            if nums.plan_finite:
+                assert abs(nums.z_max_m - px[:, 8].max()) < 1e-12
+                assert abs(nums.tilt_max_rad - quat.tilt_rad(px[:, 9:13]).max()) < 1e-10
+            assert nums.u_finite == bool(np.all(np.isfinite(u)))
+        assert {4: ["bound_violation"], 5: ["nonfinite_command"]}.get(i, []) == [
+            f for f in faults_ref if "command" in f or "bound" in f
+        ]
+    # a plan of another form (no such node count of inputs) is left to the general path
+    info = plan_info(rng, n_rc=n_rc)
+    info["predicted_u"] = info["predicted_u"][:3]
+    assert fast.plan(random_state(rng), info, TRIM) is None
+
+
+def test_supervised_flight_is_the_same_with_and_without_compiled_calls():
+    from energympc.benchmark import benchmark_case
+    from energympc.controllers import build_nmpc
+    from energympc.pid import CascadedPID
+    from energympc.simulation import simulate
+    from energympc.supervisor import Supervisor
+
+    x0, ref = benchmark_case(P)
+    runs = []
+    for compiled in (True, False):
+        fallback = CascadedPID(P, C, delay_s=P.input_delay_s)
+        cfg = SupervisorConfig(delay_s=P.input_delay_s)
+        # a frozen clock: the release latency (the step's duration) is zero in both runs, else
+        # the slower path's later commands would fly a (slightly) different trajectory
+        sup = Supervisor(build_nmpc(P, C), fallback, P, C, cfg, clock=lambda: 0.0,
+                         compiled=compiled)  # fmt: skip
+        assert sup.kernels.pre.compiled is compiled
+        runs.append(simulate(sup, ref, 0.6, P, x0=x0))
+    a, b = (r.df.iloc[:, 1 : 1 + NX].to_numpy() for r in runs)
+    assert np.max(np.abs(a - b)) < 1e-9
+    status = [s["status"] for s in runs[0].steps]
+    assert status == [s["status"] for s in runs[1].steps]
+    assert status.count("ok") > 0.9 * len(status)  # the NMPC flew (the checks ran every step)
+
+
+def test_without_a_compiler_the_casadi_functions_run_on_the_same_buffers(monkeypatch):
+    monkeypatch.setenv("ENERGYMPC_NO_CODEGEN", "1")
+    x, A = ca.SX.sym("x", 3), ca.SX.sym("A", 2, 3)
+    f = ca.Function("fastcall_test", [x, A], [ca.mtimes(A, ca.sin(x)), ca.sum2(A)],
+                    ["x", "A"], ["y", "s"])  # fmt: skip
+    fc = FastFunction(f)
+    assert not fc.compiled
+    rng = np.random.default_rng(RNG_SEED)
+    xv, Av = rng.normal(size=3), rng.normal(size=(2, 3))
+    fc.arg["x"][:] = xv
+    fc.arg["A"][...] = Av
+    fc()
+    assert np.allclose(fc.res["y"], Av @ np.sin(xv), rtol=0, atol=1e-14)
+    assert np.allclose(fc.res["s"], Av.sum(axis=1), rtol=0, atol=1e-14)
+    # and the supervisor's period: the same numbers as the compiled call
+    monkeypatch.delenv("ENERGYMPC_NO_CODEGEN")
+    comp = compensator(rng, 0.5)
+    fast = kernels(comp, None)
+    monkeypatch.setenv("ENERGYMPC_NO_CODEGEN", "1")
+    slow = kernels(comp, None)
+    assert fast.pre.compiled and not slow.pre.compiled
+    x_meas, x_last = random_state(rng), random_state(rng)
+    out = [k.predict(0.51, x_meas, (0.49, x_last), 0.51 + comp.delay_s) for k in (fast, slow)]
+    assert np.max(np.abs(out[0][1] - out[1][1])) < 1e-10
+    assert math.isclose(out[0][0][0], out[1][0][0], abs_tol=1e-10)
+
+
+def test_compiled_call_matches_the_function_and_refuses_sparse_inputs():
+    x = ca.SX.sym("x", 4)
+    f = ca.Function("fastcall_test_c", [x], [ca.vertcat(ca.exp(x[0]) * x[1], ca.dot(x, x))])
+    fc = FastFunction(f, compiled=True)
+    assert fc.compiled
+    xv = np.array([0.3, -1.2, 2.0, 0.5])
+    fc.arg[0][:] = xv
+    fc.call()
+    assert np.allclose(fc.res[0], np.asarray(f(xv)).ravel(), rtol=1e-15, atol=0)
+    sparse = ca.Function("fastcall_sparse", [x], [ca.diag(x)])
+    with pytest.raises(ValueError, match="not dense"):
+        FastFunction(sparse)
