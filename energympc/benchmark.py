@@ -159,7 +159,11 @@ def supervisor_overhead(params=None, duration_s: float = 3.0) -> dict:
     """The supervisor's own work per control step (checks, delay prediction, voltage and SOC
     predictions, mode logic; ``info["supervisor_ms"]``: the primary's and the fallback's steps
     excluded), flying the supervised embedded NMPC on the benchmark case, beside the NMPC's
-    step in the same run. Wall times [ms]; the first step (pre-flight) excluded."""
+    step in the same run. Wall times [ms]; the first step (pre-flight) excluded. ``compiled``:
+    whether the supervisor's numeric work ran through its compiled calls
+    (:mod:`energympc.supervisor.kernels`; False without a C compiler)."""
+    import os
+
     from .controllers.builders import build_nmpc, build_supervised
     from .parameters import load_constraints, load_params
     from .simulation import simulate
@@ -172,6 +176,8 @@ def supervisor_overhead(params=None, duration_s: float = 3.0) -> dict:
     steps = res.steps[1:]
     own = [s["supervisor_ms"] for s in steps if "supervisor_ms" in s]
     nmpc = [s["solve_ms"] for s in steps if "solve_ms" in s]
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     return {"supervisor_own": _quantiles(own), "nmpc_step": _quantiles(nmpc),
             "steps": len(own), "ratio_own_to_nmpc_median": float(np.median(own) / np.median(nmpc)),
-            "target_own_median_ms": 0.1}  # fmt: skip
+            "target_own_median_ms": 0.1, "compiled": bool(ctrl.kernels.pre.compiled),
+            "load_average_1min": load}  # fmt: skip

@@ -116,7 +116,7 @@ class InputHistory:
         i = len(ts)
         while i > 0 and ts[i - 1] >= hi:
             i -= 1
-        first = i  # entries [j, first) with lo < t < hi are the switch times
+        first = i  # entries [i, first) (i found next) are the switch times, lo < t < hi
         while i > 0 and ts[i - 1] > lo:
             i -= 1
         out = []

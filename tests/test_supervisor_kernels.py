@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from energympc import quaternion as quat
+from energympc.codegen import _compiler
 from energympc.delay import DelayCompensator, InputHistory
 from energympc.fastcall import FastFunction
 from energympc.model import ISOC, NU, NX, get_model, hover_trim, param_vector
@@ -26,6 +27,8 @@ LO, HI = np.asarray(C.u_lower, float), np.asarray(C.u_upper, float)
 TRIM = np.clip(hover_trim(PV), LO, HI)
 CFG = SupervisorConfig()
 RNG_SEED = 11
+# the compiled path needs a C compiler (the others run without)
+needs_cc = pytest.mark.skipif(_compiler() is None, reason="no C compiler")
 
 
 def random_state(rng, n_rc: int = NX - 14) -> np.ndarray:
@@ -89,6 +92,7 @@ def test_input_history_pieces_are_the_switch_times_and_the_inputs_in_force():
             assert all(u is v for (_, _, u), (_, _, v) in zip(got, expected, strict=True))
 
 
+@needs_cc
 def test_prediction_and_jump_distances_agree_on_every_path():
     rng = np.random.default_rng(RNG_SEED)
     for _ in range(8):
@@ -163,6 +167,7 @@ def test_plan_envelope_voltages_and_command_flags_agree_with_the_checks(n_rc, wi
     assert fast.plan(random_state(rng), info, TRIM) is None
 
 
+@needs_cc
 def test_supervised_flight_is_the_same_with_and_without_compiled_calls():
     from energympc.benchmark import benchmark_case
     from energympc.controllers import build_nmpc
@@ -188,6 +193,7 @@ def test_supervised_flight_is_the_same_with_and_without_compiled_calls():
     assert status.count("ok") > 0.9 * len(status)  # the NMPC flew (the checks ran every step)
 
 
+@needs_cc
 def test_without_a_compiler_the_casadi_functions_run_on_the_same_buffers(monkeypatch):
     monkeypatch.setenv("ENERGYMPC_NO_CODEGEN", "1")
     x, A = ca.SX.sym("x", 3), ca.SX.sym("A", 2, 3)
@@ -215,6 +221,7 @@ def test_without_a_compiler_the_casadi_functions_run_on_the_same_buffers(monkeyp
     assert math.isclose(out[0][0][0], out[1][0][0], abs_tol=1e-10)
 
 
+@needs_cc
 def test_compiled_call_matches_the_function_and_refuses_sparse_inputs():
     x = ca.SX.sym("x", 4)
     f = ca.Function("fastcall_test_c", [x], [ca.vertcat(ca.exp(x[0]) * x[1], ca.dot(x, x))])

@@ -189,7 +189,8 @@ class StepKernels:
         x_hat = None
         if delay:
             x_hat = self._x_hat.copy()
-            x_hat[9:13] /= np.linalg.norm(x_hat[9:13])
+            q = x_hat[9:13]
+            q /= math.sqrt(q.dot(q))  # np.linalg.norm(q), bit for bit, without its overhead
         return (self._jump.tolist() if check else None), x_hat
 
     def plan(self, x: np.ndarray, info: dict, u_last: np.ndarray, u=None) -> PlanNumbers | None:
