@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import warnings
 
 import casadi as ca
 import numpy as np
@@ -68,7 +69,12 @@ class FastFunction:
         if compiled:
             so = _library(f, tuple(flags))
             if so is not None:
-                self._load(so)
+                try:
+                    self._load(so)
+                except (OSError, AttributeError, RuntimeError) as e:  # a foreign library
+                    self._lib = None
+                    msg = f"energympc: {so} not usable ({e}); calling the CasADi function"
+                    warnings.warn(msg, RuntimeWarning, stacklevel=2)
         self.compiled = self._lib is not None
         self.call = self._call_c if self.compiled else self._call_casadi
 
@@ -98,6 +104,7 @@ class FastFunction:
             self._resp[j] = r.ctypes.data
         self._iw = np.zeros(max(sz_iw, 1), dtype=np.int64 if size == 8 else np.int32)
         self._w = np.zeros(max(sz_w, 1))
+        lib[f"{nm}_incref"]()  # the generated API: incref, then a checked-out memory slot
         lib[f"{nm}_checkout"].restype = ctypes.c_int
         self._mem = lib[f"{nm}_checkout"]()
         fn = lib[nm]

@@ -234,3 +234,18 @@ def test_compiled_call_matches_the_function_and_refuses_sparse_inputs():
     sparse = ca.Function("fastcall_sparse", [x], [ca.diag(x)])
     with pytest.raises(ValueError, match="not dense"):
         FastFunction(sparse)
+
+
+def test_an_unusable_library_falls_back_to_the_casadi_function(monkeypatch, tmp_path):
+    import energympc.fastcall as fastcall
+
+    bogus = tmp_path / "not_a_library.so"
+    bogus.write_text("not ELF")
+    monkeypatch.setattr(fastcall, "_library", lambda f, flags: str(bogus))
+    x = ca.SX.sym("x", 2)
+    with pytest.warns(RuntimeWarning, match="not usable"):
+        fc = FastFunction(ca.Function("fastcall_bogus", [x], [2 * x]), compiled=True)
+    assert not fc.compiled
+    fc.arg[0][:] = (1.0, -3.0)
+    fc()
+    assert fc.res[0].tolist() == [2.0, -6.0]
