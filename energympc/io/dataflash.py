@@ -10,6 +10,10 @@ Old CURR messages store Volt and Curr as plain integers in centivolts and centia
 comes from RCOU (C1..C14 or Ch1..Ch12, PWM in us) or, without RCOU, CTUN.ThO (0-1) /
 CTUN.ThrOut (0-1000 in old logs).
 
+Without a time field (ArduCopter 3.0 CURR) the battery record's clock is rebuilt from its own
+charge integral CurrTot (:func:`charge_clock`: a fixed logging period), else pymavlink's estimate
+is used; either way a warning says the times are not measured.
+
 :func:`write_dataflash` writes small, valid logs of either kind (FMT records then data) so that
 tests can build DataFlash files from code.
 """
@@ -165,9 +169,10 @@ def _fmt_of(reader, name):
     return None
 
 
-def _time_s(rows, src, what, warnings=None):
+def _time_s(rows, src, what, warnings=None, why=""):
     """TimeUS / TimeMS of the rows in seconds (the autopilot's boot clock); without them
-    (ArduCopter <= 3.1 text logs) pymavlink's clock estimate, with a warning."""
+    (ArduCopter <= 3.1 text logs) pymavlink's clock estimate, with a warning (``why``: the
+    reason a better clock could not be built, appended to it)."""
     if rows and "TimeUS" in rows[0]:
         return np.array([r["TimeUS"] for r in rows], float) * 1e-6
     if rows and "TimeMS" in rows[0]:
@@ -179,8 +184,118 @@ def _time_s(rows, src, what, warnings=None):
         warnings.append(
             f"{what} has no TimeUS/TimeMS field (old firmware): times are pymavlink's estimate "
             "(GPS-interpolated or a fixed message rate), not measured; durations may be wrong"
+            + (f" (not reconstructed from CurrTot: {why})" if why else "")
         )
     return ts
+
+
+CLOCK_MIN_BLOCKS = 10  # fewer usable blocks: the period's cross-check means nothing
+CLOCK_AGREE = 0.10  # the whole-record and the median period must agree to this fraction
+CLOCK_BLOCK_QUANTA = 20  # charge per block in CurrTot steps: its rounding costs <= 5 %
+CLOCK_MIN_CURRENT = 0.1  # an interval counts when its mean current is >= this x the 95th pct
+
+
+def charge_clock(current_a, discharged_mah):
+    """A fixed logging period P [s] from the on-board charge integral, for logs without a time
+    field (ArduCopter 3.0 logs CURR at a fixed rate): with dQ_k [mAh] the CurrTot increment and
+    I_k [A] the mean current of interval k, the whole record gives
+
+        P = 3.6 sum_k dQ_k / sum_k I_k        (intervals with dQ_k >= 0: a reset is skipped)
+
+    which the integer-mAh rounding of CurrTot only touches at the two ends. Cross-check: the
+    median of 3.6 dQ / sum I over blocks of consecutive intervals with current (blocks of one
+    interval, unless CurrTot's step needs more to hold CLOCK_BLOCK_QUANTA steps).
+
+    Returns ``(P, info)`` with info = {n_intervals, n_resets, n_blocks, block, median_s, q25_s,
+    q75_s},
+    or ``(None, reason)`` when there is no current, too few usable blocks, or the two disagree
+    by more than CLOCK_AGREE.
+    """
+    i = np.asarray(current_a, float)
+    q = np.asarray(discharged_mah, float)
+    if len(i) < 2 or len(q) != len(i):
+        return None, "fewer than 2 samples"
+    dq = np.diff(q)
+    im = 0.5 * (i[1:] + i[:-1])
+    ok = np.isfinite(dq) & np.isfinite(im) & (dq >= 0)
+    n_reset = int(np.sum(np.isfinite(dq) & (dq < 0)))
+    if not ok.any() or np.sum(im[ok]) <= 0 or np.sum(dq[ok]) <= 0:
+        return None, "no current flows (Curr or CurrTot constant)"
+    period = 3.6 * np.sum(dq[ok]) / np.sum(im[ok])
+    # per-block estimates: intervals with current, in runs of consecutive indices
+    pos = im[ok & (im > 0)]
+    use = ok & (im >= CLOCK_MIN_CURRENT * np.percentile(pos, 95)) & (im > 0)
+    quantum = _step(q[np.isfinite(q)])
+    med_dq = float(np.median(dq[use])) if use.any() else 0.0
+    if med_dq <= 0:
+        return None, "no interval with both current and a CurrTot increment"
+    block = max(1, int(np.ceil(CLOCK_BLOCK_QUANTA * quantum / med_dq)))
+    est = []
+    run = []
+    for k in range(len(dq)):
+        if not use[k]:
+            run = []
+            continue
+        run.append(k)
+        if len(run) == block:
+            est.append(3.6 * np.sum(dq[run]) / np.sum(im[run]))
+            run = []
+    est = np.array(est)
+    if len(est) < CLOCK_MIN_BLOCKS:
+        return None, (
+            f"{len(est)} usable "
+            + (f"block(s) of {block} intervals" if block > 1 else "interval(s)")
+            + f" with current, fewer than {CLOCK_MIN_BLOCKS}"
+        )
+    med = float(np.median(est))
+    q25, q75 = (float(x) for x in np.percentile(est, [25, 75]))
+    if abs(period - med) > CLOCK_AGREE * med:
+        return None, (
+            f"the record's period {period:.4g} s and the median interval {med:.4g} s differ by "
+            f"more than {100 * CLOCK_AGREE:g} % (not a fixed logging rate, or a logging gap)"
+        )
+    info = {
+        "n_intervals": int(np.sum(ok)),
+        "n_resets": n_reset,
+        "n_blocks": len(est),
+        "block": block,
+        "median_s": med,
+        "q25_s": q25,
+        "q75_s": q75,
+    }
+    return float(period), info
+
+
+def _step(values) -> float:
+    """The decimal step CurrTot is rounded to (1 mAh in firmware that logs whole mAh, 0.1, ...;
+    0 for a float with more decimals than 3)."""
+    for step in (1.0, 0.1, 0.01, 0.001):
+        k = np.asarray(values, float) / step
+        if np.allclose(k, np.round(k), rtol=0, atol=1e-6):
+            return step
+    return 0.0
+
+
+def _battery_time_s(rows, src, name, cur, mah, warnings):
+    """The battery record's times: its time field, else a clock rebuilt from CurrTot and Curr
+    (:func:`charge_clock`), else pymavlink's estimate (:func:`_time_s`)."""
+    if rows and ("TimeUS" in rows[0] or "TimeMS" in rows[0]):
+        return _time_s(rows, src, name, warnings)
+    if cur is None or mah is None:
+        return _time_s(rows, src, name, warnings, why="no Curr or no CurrTot field")
+    period, info = charge_clock(cur, mah)
+    if period is None:
+        return _time_s(rows, src, name, warnings, why=info)
+    per = "intervals" if info["block"] == 1 else f"blocks of {info['block']} intervals"
+    warnings.append(
+        f"{name} has no TimeUS/TimeMS field (old firmware): times reconstructed from CurrTot at "
+        f"a fixed logging period P = {period:.4g} s (3.6 x charge / current over "
+        f"{info['n_intervals']} intervals; median over {info['n_blocks']} {per} "
+        f"{info['median_s']:.4g} s, IQR {info['q25_s']:.4g}-{info['q75_s']:.4g} s"
+        + (f"; {info['n_resets']} CurrTot reset(s) skipped" if info["n_resets"] else "")
+        + "), not measured by a clock"
+    )
+    return period * np.arange(len(rows), dtype=float)
 
 
 def _column(rows, keys):
@@ -218,7 +333,6 @@ def _battery(reader, msgs, src, warnings):
                 rows = groups[pick]
             else:
                 rows = next(iter(groups.values()))
-        t = _time_s(rows, src, name, warnings)
         kv, volt = _column(rows, ("Volt", "V"))
         kc, cur = _column(rows, ("Curr", "I"))
         _, mah = _column(rows, ("CurrTot",))
@@ -239,6 +353,8 @@ def _battery(reader, msgs, src, warnings):
                     f"{name}.Volt/Curr are integers without a multiplier (format "
                     f"'{fmt.format}'): read as centivolts and centiamps (old ArduPilot)"
                 )
+        # after the centiamp scaling: the charge clock needs the current in A
+        t = _battery_time_s(rows, src, name, cur, mah, warnings)
         kt, thr = _column(rows, ("Thr", "ThrOut", "Throttle"))
         own = None
         if thr is not None and np.nanmax(thr) > 0:
