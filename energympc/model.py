@@ -161,6 +161,13 @@ def operating_point(x, u, p):
     return propulsion.operating_point(u, soc, v_rc, battery_symbols(p))
 
 
+def voltage_before_last_step(x, u, p):
+    """The operating point's voltage iterate before its last Newton step [V] at (x, u)
+    (:func:`energympc.battery.propulsion.operating_point`)."""
+    soc, v_rc = battery_state(x)
+    return propulsion.voltage_before_last_step(u, soc, v_rc, battery_symbols(p))
+
+
 def body_wrench_effective(u, dF_eff, dFdiff_eff, p):
     """Thrust force F^b [N] (eq. 4) and moment M^b [N m] (eq. 5) in the body frame for servo
     commands u[0:2] and effective propulsion commands."""
@@ -195,13 +202,14 @@ def loss_power_w(x, u, p):
     return thevenin.loss_power_w(soc, v_rc, current_a(x, u, p), battery_symbols(p))
 
 
-def dynamics(x, u, p, w):
+def dynamics(x, u, p, w, v_before_last=None):
     """x_dot = f(x, u, p, w): eq. 6 with quadratic drag on the air-relative velocity, plus the
-    pack (SOC, RC voltages) driven by the current the propulsion draws at the pack voltage."""
+    pack (SOC, RC voltages) driven by the current the propulsion draws at the pack voltage.
+    ``v_before_last``: see :func:`energympc.battery.propulsion.operating_point`."""
     v, om, q = x[IV], x[IW], x[IQ]
     soc, v_rc = battery_state(x)
     bs = battery_symbols(p)
-    _, cur, de, dd = propulsion.operating_point(u, soc, v_rc, bs)
+    _, cur, de, dd = propulsion.operating_point(u, soc, v_rc, bs, v_before_last)
     F_b, M_b = body_wrench_effective(u, de, dd, p)
     m = p[PI["mass_kg"]]
     J = ca.diag(ca.vertcat(p[PI["jxx"]], p[PI["jyy"]], p[PI["jzz"]]))

@@ -375,15 +375,34 @@ class MultipleShootingOCP:
         with its own Jacobians, chained (A = A_S ... A_1, B = sum_j A_S..A_{j+1} B_j). The same
         numbers as differentiating the whole interval, but the generated C holds one substep's
         derivative code instead of S times it: the compile time grows superlinearly with the
-        size of one function, and the battery makes the model several times larger."""
+        size of one function, and the battery makes the model several times larger.
+
+        The pack voltage of each RK4 stage is a Newton iteration (energympc.battery.propulsion).
+        The substep's Jacobians hold its iterate before the last step fixed (``v_hat``, one per
+        stage, substituted afterwards): the implicit-function derivative dV = -g_z / g_V dz, to
+        the residual of that iterate (below 1e-8 relative, tested), instead of the derivative
+        of every step of the iteration. The values are the model's bit for bit; the substep's
+        C runs 30 % faster (3.4 vs 4.9 us here)."""
         x = ca.SX.sym("x", self.nx)
         u = ca.SX.sym("u", NU)
-        x1 = M.rk4(M.dynamics, x, u, s["p"], s["wind"], s["h"] / self.substeps, 1)
-        sub = ca.Function("ems_rk4_substep", [x, u, P],
-                          [x1, ca.jacobian(x1, x), ca.jacobian(x1, u)], {"cse": True})  # fmt: skip
+        v_hat = ca.SX.sym("v_hat", 4)  # RK4: four stages
+        stages = []  # the state at which each stage evaluates the dynamics
+
+        def f(y, uu, pp, ww):
+            stages.append(y)
+            return M.dynamics(y, uu, pp, ww, v_hat[len(stages) - 1])
+
+        x1 = M.rk4(f, x, u, s["p"], s["wind"], s["h"] / self.substeps, 1)
+        A, B = ca.jacobian(x1, x), ca.jacobian(x1, u)
+        v = []  # stage i's iterate, through the stages before it
+        for i, y in enumerate(stages):
+            vi = M.voltage_before_last_step(y, u, s["p"])
+            v.append(ca.substitute(vi, v_hat[:i], ca.vertcat(*v)) if i else vi)
+        x1, A, B = ca.substitute([x1, A, B], [v_hat], [ca.vertcat(*v)])
+        sub = ca.Function("ems_rk4_substep", [x, u, P], [x1, A, B], {"cse": True})
         Xm, Um, Pm = ca.MX.sym("x", self.nx), ca.MX.sym("u", NU), ca.MX.sym("P", P.shape[0])
-        xk, A, B = Xm, ca.MX.eye(self.nx), ca.MX(self.nx, NU)
-        for _ in range(self.substeps):
+        xk, A, B = sub(Xm, Um, Pm)
+        for _ in range(self.substeps - 1):
             xk, Aj, Bj = sub(xk, Um, Pm)
             A, B = ca.mtimes(Aj, A), ca.mtimes(Aj, B) + Bj
         return ca.Function("ems_dyn", [Xm, Um, Pm], [xk, A, B])

@@ -184,3 +184,41 @@ def test_soft_reserve_constraint(case):
     ctrl.reset(None)
     ctrl.step(0.0, x0, ref)
     assert ctrl._plan[1][ctrl.ocp.ix(ctrl.ocp.N)][13] == pytest.approx(soc_free, abs=1e-6)
+
+
+def test_interval_linearisation_is_the_derivative_of_the_model(case):
+    """The OCP's interval Jacobians (substeps chained, the pack voltage's Newton iteration
+    differentiated by the implicit-function theorem) equal CasADi's derivative of the model's
+    own RK4 x 4 interval through every Newton step, at random states under load, to the
+    residual of the iteration (1e-8 relative); the values bit for bit; and both match central
+    differences."""
+    import casadi as ca
+
+    _, _, cfg, params = case
+    ocp = MultipleShootingOCP(cfg)
+    s = ocp.layout.sym(P := ca.SX.sym("P", ocp.layout.size))
+    dyn = ocp._dynamics_linearization(P, s)
+    x, u = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", M.NU)
+    xn = M.rk4(M.dynamics, x, u, s["p"], s["wind"], s["h"], ocp.substeps)
+    ref = ca.Function("ref", [x, u, P], [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)])
+    rng = np.random.default_rng(3)
+    x0, _ = benchmark_case(params)
+    pv = M.param_vector(params)
+    u_h = M.hover_trim(pv)
+    for _ in range(4):
+        xi = x0.copy()
+        xi[:6] += 0.5 * rng.standard_normal(6)
+        xi[M.ISOC] = rng.uniform(20, 100)
+        xi[M.NX_BASE :] = rng.uniform(0.0, 0.05, M.NX - M.NX_BASE)
+        ui = np.clip(u_h + 0.2 * rng.standard_normal(4), cfg.u_lower, cfg.u_upper)
+        Pv = ocp.layout.pack(cfg, pv, np.tile(x0[:13], (ocp.N + 1, 1)), cfg.h)
+        got = [np.array(o) for o in dyn(xi, ui, Pv)]
+        want = [np.array(o) for o in ref(xi, ui, Pv)]
+        assert np.array_equal(got[0], want[0])
+        for g, w in zip(got[1:], want[1:], strict=True):
+            assert np.max(np.abs(g - w)) <= 1e-8 * max(1.0, np.max(np.abs(w)))
+        e = 1e-6  # central differences of the value, one input direction
+        du = np.zeros(4)
+        du[2] = e
+        fd = (np.array(dyn(xi, ui + du, Pv)[0]) - np.array(dyn(xi, ui - du, Pv)[0])) / (2 * e)
+        assert np.max(np.abs(fd.ravel() - got[2][:, 2])) < 1e-6

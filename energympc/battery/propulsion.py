@@ -50,20 +50,39 @@ def _power_and_slope(dF, dFdiff, V, bs):
     return P, (dP_dde * de + dP_ddd * dd) * g / V
 
 
-def operating_point(u, soc_pct, v_rc, bs):
-    """(V terminal [V], I [A], d_eff, dFdiff_eff) for input u = [dR, dP, dF, dFdiff]."""
+def _newton_step(V, dF, dFdiff, E, R, bs):
+    """One Newton step on g(V) = V (E - V) - R0_p P(u, V) = 0."""
+    P, dP = _power_and_slope(dF, dFdiff, V, bs)
+    g = V * (E - V) - R * P
+    dg = E - 2 * V - R * dP
+    # stay on the high-voltage branch (V >= E/2: below it the load would exceed the pack's
+    # maximum power)
+    return ca.fmin(ca.fmax(V - g / dg, 0.55 * E), E)
+
+
+def voltage_before_last_step(u, soc_pct, v_rc, bs):
+    """The iterate of :func:`operating_point`'s voltage before its last Newton step [V]."""
     dF, dFdiff = u[2], u[3]
     E = emf_v(soc_pct, v_rc, bs)
     R = r0_pack_ohm(soc_pct, bs)
     P0, _ = _power_and_slope(dF, dFdiff, E, bs)
     V = 0.5 * (E + ca.sqrt(ca.fmax(E * E - 4 * R * P0, 0.01 * E * E)))
-    for _ in range(NEWTON_STEPS):
-        P, dP = _power_and_slope(dF, dFdiff, V, bs)
-        g = V * (E - V) - R * P
-        dg = E - 2 * V - R * dP
-        # stay on the high-voltage branch (V >= E/2: below it the load would exceed the pack's
-        # maximum power)
-        V = ca.fmin(ca.fmax(V - g / dg, 0.55 * E), E)
+    for _ in range(NEWTON_STEPS - 1):
+        V = _newton_step(V, dF, dFdiff, E, R, bs)
+    return V
+
+
+def operating_point(u, soc_pct, v_rc, bs, v_before_last=None):
+    """(V terminal [V], I [A], d_eff, dFdiff_eff) for input u = [dR, dP, dF, dFdiff].
+
+    ``v_before_last``: the iterate before the last Newton step, when the caller has it (the
+    same numbers, bit for bit, with :func:`voltage_before_last_step`). Differentiating with
+    it held fixed gives the implicit-function derivative dV = -g_z / g_V dz, up to the
+    residual of that iterate: what the OCP's linearisation uses (energympc.ocp), at a third
+    of the cost of differentiating the whole iteration."""
+    dF, dFdiff = u[2], u[3]
+    V = voltage_before_last_step(u, soc_pct, v_rc, bs) if v_before_last is None else v_before_last
+    V = _newton_step(V, dF, dFdiff, emf_v(soc_pct, v_rc, bs), r0_pack_ohm(soc_pct, bs), bs)
     P, _ = _power_and_slope(dF, dFdiff, V, bs)
     return V, P / V, effective_throttle(dF, V, bs), effective_throttle(dFdiff, V, bs)
 
