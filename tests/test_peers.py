@@ -86,8 +86,14 @@ def test_rti_solver_is_the_same_ocp(case, peer):
 def test_side_by_side_bench(case, peer):
     """The runner of `energympc bench --peers` on a short loop: every figure is there and sane."""
     cfg, params, x0, ref = case
-    r = run_peer_bench(cfg, params, x0, ref, duration_s=0.3, passes=1, peer=peer)
+    r = run_peer_bench(cfg, params, x0, ref, duration_s=0.3, passes=1, peer=peer,
+                       converged_stride=5)  # fmt: skip
     assert r["u0_agree_1e-4_at_each_others_optimum"]
+    # both converged SQPs from the same warm start in flight (t = 0.1 and 0.2 s of the
+    # pitch recovery): the same optimum, first control to 1e-4
+    along = r["converged_along_loop"]
+    assert along["states"] == 2 and along["all_converged"]
+    assert r["u0_agree_1e-4_along_loop"] and along["u0_max_abs_diff_max"] <= 1e-4
     assert r["rti_steps_timed"] == 14
     for who in ("energympc", "acados"):
         for k in ("rti_ms_median", "rti_ms_p99", "rti_c_ms_median"):

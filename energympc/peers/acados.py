@@ -16,9 +16,11 @@ Benchmark (:func:`run_peer_bench`), one invocation, one machine:
    ``mode="converged"``; acados: SQP with a merit line search): first controls compared; and,
    since the OCP is nonconvex and the two may end in different local optima, each solver
    started at the other's optimum (an identical OCP stays there);
-2. a closed loop flown by energympc's RTI (its states recorded) and one flown by acados's RTI,
-   same simulator, scenario and delay: both closed-loop costs
-   (:func:`energympc.nmpc.closed_loop_cost`);
+2. a closed loop flown by energympc's RTI (its states and plans recorded) and one flown by
+   acados's RTI, same simulator, scenario and delay: both closed-loop costs
+   (:func:`energympc.nmpc.closed_loop_cost`); and both converged SQPs at every tenth state of
+   energympc's loop, started from the same guess (the plan its RTI flew there): first controls
+   compared (``converged_along_loop``);
 3. the recorded state sequence replayed to both RTI controllers, interleaved step by step (the
    one that goes first alternates), ``passes`` times: wall time per step as called from Python
    (energympc: ``NMPCController.step``; acados: setting x_0, ``solve()``, reading u_0, timed in
@@ -41,6 +43,7 @@ import fcntl
 import glob
 import hashlib
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -313,18 +316,48 @@ class AcadosController:
 
 
 class _Recording:
-    """Wraps a controller and records the (t, x) it is asked for."""
+    """Wraps a controller and records the (t, x) it is asked for, and the plan it returned."""
 
     def __init__(self, ctrl):
-        self.ctrl, self.name, self.states = ctrl, ctrl.name, []
+        self.ctrl, self.name, self.states, self.plans = ctrl, ctrl.name, [], []
 
     def reset(self, x0=None, t0: float = 0.0):
-        self.states = []
+        self.states, self.plans = [], []
         self.ctrl.reset(x0, t0)
 
     def step(self, t, x, reference):
         self.states.append((float(t), np.array(x, float)))
-        return self.ctrl.step(t, x, reference)
+        u, info = self.ctrl.step(t, x, reference)
+        self.plans.append((info.get("predicted_x"), info.get("predicted_u")))
+        return u, info
+
+
+def _converged_along_loop(emb, peer, aco, rec, reference, cfg, stride: int) -> dict:
+    """Both converged SQPs at every ``stride``-th state of energympc's closed loop (the cold
+    first one left out), each started from the same guess: the plan energympc's RTI flew at
+    that state (the warm start a converged MPC has in flight). First controls compared."""
+    rows = []
+    for i in range(stride, len(rec.states), stride):
+        (t, x), (X, U) = rec.states[i], rec.plans[i]
+        if X is None or U is None:
+            continue
+        X = np.asarray(X, float)[:, : emb.ocp.nx]
+        P = aco.parameters(t, reference)
+        r = emb.solver.solve(x, P, cfg, emb.ocp.pack_w(X, U), max_iter=500, tol=1e-10,
+                             exact=True)  # fmt: skip
+        u_e = emb.ocp.unpack(r["w"])[1][0]
+        a = peer.solve(x, P, X, U)
+        rows.append({"t_s": t, "u0_max_abs_diff": float(np.max(np.abs(np.asarray(a["u0"]) - u_e))),
+                     "energympc_cost": float(r["cost"]), "acados_cost": float(a["cost"]),
+                     "energympc_status": r["status"], "acados_status": int(a["status"]),
+                     "energympc_iterations": int(r["iterations"]),
+                     "acados_iterations": int(a["sqp_iter"])})  # fmt: skip
+    du = [row["u0_max_abs_diff"] for row in rows]
+    return {"states": len(rows), "u0_max_abs_diff_max": float(max(du)) if du else math.nan,
+            "u0_max_abs_diff_median": float(np.median(du)) if du else math.nan,
+            "all_converged": all(r["energympc_status"] == "ok" and r["acados_status"] == 0
+                                 for r in rows),
+            "per_state": rows}  # fmt: skip
 
 
 # -- the benchmark -----------------------------------------------------------------------------
@@ -334,7 +367,8 @@ def _stats(ms) -> tuple[float, float]:
 
 
 def run_peer_bench(cfg, params, x0, reference, duration_s: float = 3.0, passes: int = 5,
-                   peer: AcadosPeer | None = None, case: str = "") -> dict:  # fmt: skip
+                   peer: AcadosPeer | None = None, case: str = "",
+                   converged_stride: int = 10) -> dict:  # fmt: skip
     """Side-by-side benchmark of energympc's embedded RTI and acados's (module docstring)."""
     import casadi as ca
 
@@ -368,6 +402,7 @@ def run_peer_bench(cfg, params, x0, reference, duration_s: float = 3.0, passes: 
         sim_e = simulate(rec, reference, duration_s, params, x0=x0)
         sim_a = simulate(aco, reference, duration_s, params, x0=x0)
         states = rec.states
+        along = _converged_along_loop(emb, peer, aco, rec, reference, cfg, converged_stride)
         # 3. interleaved replay of energympc's state sequence
         e_ms, e_c, e_cpu, a_ms, a_c, a_cpu, du = [], [], [], [], [], [], []
         e_first = []  # whether energympc's step ran before acados's at that state
@@ -440,6 +475,9 @@ def run_peer_bench(cfg, params, x0, reference, duration_s: float = 3.0, passes: 
         "acados_u0_converged": u_a.tolist(),
         "u0_max_abs_diff": float(np.max(np.abs(u_a - u_e))),
         "u0_agree_1e-4": bool(np.max(np.abs(u_a - u_e)) <= 1e-4),
+        "converged_along_loop": along,
+        "u0_agree_1e-4_along_loop": bool(along["states"] > 0 and along["all_converged"]
+                                         and along["u0_max_abs_diff_max"] <= 1e-4),
         "u0_agree_1e-4_at_each_others_optimum": bool(
             max(abs(np.asarray(at_e["u0"]) - u_e).max(), abs(u_e_at_a - u_a).max()) <= 1e-4),
         "acados_at_energympc_optimum": {
@@ -497,9 +535,15 @@ def format_peer_table(r: dict) -> str:
         f"ratio energympc / acados (RTI median, wall): {r['ratio']:.3f} (target <= "
         f"{r['target_ratio']}); thread CPU time: {r['ratio_cpu']:.3f}; C part only: "
         f"{r['ratio_c']:.3f}",
-        f"converged first control from the same hover guess: max |du0| = "
-        f"{r['u0_max_abs_diff']:.1e} (must be <= 1e-4); SQP iterations energympc "
-        f"{r['energympc_converged_iterations']}, acados {r['acados_converged_iterations']}",
+        f"converged first control, both started from energympc's RTI plan at "
+        f"{r['converged_along_loop']['states']} states of the closed loop: max |du0| = "
+        f"{r['converged_along_loop']['u0_max_abs_diff_max']:.1e} (must be <= 1e-4), median "
+        f"{r['converged_along_loop']['u0_max_abs_diff_median']:.1e}",
+        f"converged first OCP from the same hover guess: max |du0| = "
+        f"{r['u0_max_abs_diff']:.1e}, costs {r['energympc_converged_cost']:.6f} / "
+        f"{r['acados_converged_cost']:.6f} (a nonconvex OCP: each SQP may end in another local "
+        f"optimum); SQP iterations energympc {r['energympc_converged_iterations']}, acados "
+        f"{r['acados_converged_iterations']}",
         f"each solver started at the other's optimum: acados at energympc's max |du0| "
         f"{r['acados_at_energympc_optimum']['u0_max_abs_diff']:.1e} (cost "
         f"{r['acados_at_energympc_optimum']['cost']:.6f}), energympc at acados's "
