@@ -400,11 +400,18 @@ class MultipleShootingOCP:
             v.append(ca.substitute(vi, v_hat[:i], ca.vertcat(*v)) if i else vi)
         x1, A, B = ca.substitute([x1, A, B], [v_hat], [ca.vertcat(*v)])
         sub = ca.Function("ems_rk4_substep", [x, u, P], [x1, A, B], {"cse": True})
+        # the chain rule as straight-line code over the substep Jacobian's nonzeros (CasADi's
+        # generic sparse product in MX costs twice as much)
+        Aj, Bj = ca.SX.sym("Aj", sub.sparsity_out(1)), ca.SX.sym("Bj", sub.sparsity_out(2))
+        Ac, Bc = ca.SX.sym("A", self.nx, self.nx), ca.SX.sym("B", self.nx, NU)
+        chain = ca.Function("ems_chain", [Aj, Bj, Ac, Bc],
+                            [ca.mtimes(Aj, Ac), ca.mtimes(Aj, Bc) + Bj])  # fmt: skip
         Xm, Um, Pm = ca.MX.sym("x", self.nx), ca.MX.sym("u", NU), ca.MX.sym("P", P.shape[0])
         xk, A, B = sub(Xm, Um, Pm)
+        A, B = ca.densify(A), ca.densify(B)
         for _ in range(self.substeps - 1):
             xk, Aj, Bj = sub(xk, Um, Pm)
-            A, B = ca.mtimes(Aj, A), ca.mtimes(Aj, B) + Bj
+            A, B = chain(Aj, Bj, A, B)
         return ca.Function("ems_dyn", [Xm, Um, Pm], [xk, A, B])
 
     def _split(self, W, P):
