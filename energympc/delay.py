@@ -169,15 +169,16 @@ class DelayCompensator:
     def fill(self, t0: float, t1: float, U: np.ndarray, DT: np.ndarray) -> bool:
         """:meth:`substeps` of [t0, t1] written into the rows of ``U`` (K, NU) and ``DT`` (K,),
         as :func:`fill_segments` does; False (buffers unusable) when they need more than K."""
-        k, cap = 0, len(DT)
+        us, dts = [], []
         for a, b, u in self.history.pieces(t0, t1):
             n, dt = self._split(a, b)
-            if k + n > cap:
-                return False
-            U[k : k + n] = u
-            DT[k : k + n] = dt
-            k += n
-        DT[k:] = 0.0
+            us += [u] * n
+            dts += [dt] * n
+        k = len(dts)
+        if k > len(DT):
+            return False
+        U[:k] = us  # two writes in all (each numpy call costs ~1 us, whatever its size)
+        DT[:] = dts + [0.0] * (len(DT) - k)
         return True
 
     def propagate(self, t0: float, x0: np.ndarray, t1: float) -> np.ndarray:
