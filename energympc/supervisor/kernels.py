@@ -1,5 +1,5 @@
-"""The supervisor's numeric work of one control period in two compiled calls (issue 11: its
-own work <= 0.1 ms a step).
+"""The supervisor's numeric work of one control period in two compiled calls (issue 11 asks
+for <= 0.1 ms of the supervisor's own work a step; see ``energympc bench``).
 
 A Python call of a CasADi function costs ~50 us; the supervisor made some ten a period. Here
 the same equations (the model's ``step``, ``voltage``, ``rotation_matrix``, ``quat_mul``, the
@@ -16,7 +16,10 @@ through :class:`energympc.fastcall.FastFunction` (ctypes on preallocated buffers
 Two calls, not one: the plan is the primary's answer to x_hat. The inputs of a prediction are
 padded to a fixed number of sub-steps (dt = 0 pads, as in :mod:`energympc.delay`); an interval
 that needs more, a plan of another shape or a non-finite estimate take the general path of the
-checks (same numbers, slower).
+checks (same numbers, slower). Compiled without FMA contraction
+(:data:`energympc.fastcall.FLAGS`), the calls give the CasADi virtual machine's numbers bit for
+bit: the supervised flights (benchmark case, low SOC landings, injected faults) are the same as
+with the per-part CasADi calls.
 """
 
 from __future__ import annotations
