@@ -8,7 +8,7 @@ Times beyond the end hold the last value (at rest), times before 0 hold the firs
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator
@@ -54,13 +54,18 @@ class SetPoint(Reference):
 
     position_m: tuple = (0.0, 0.0, -1.0)
     yaw_rad: float = 0.0
+    # the one row of every time, kept with what it was made from (the controllers ask for a
+    # horizon of it every control period)
+    _row: tuple = field(default=(None, None), init=False, repr=False, compare=False)
 
     def states(self, t) -> np.ndarray:
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        out = np.zeros((t.size, NREF))
-        out[:, 6:9] = np.asarray(self.position_m, dtype=float)
-        out[:, 9:13] = _upright_quat(self.yaw_rad)
-        return out
+        key = (tuple(self.position_m), self.yaw_rad)
+        if self._row[0] != key:
+            row = np.zeros(NREF)
+            row[6:9] = np.asarray(self.position_m, dtype=float)
+            row[9:13] = _upright_quat(self.yaw_rad)[0]
+            self._row = (key, row)
+        return np.repeat(self._row[1][None, :], np.size(t), axis=0)
 
 
 class TimeSeries(Reference):

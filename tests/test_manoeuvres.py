@@ -159,3 +159,20 @@ def test_every_library_manoeuvre_is_flown_to_its_target_by_the_pid(mid):
     final = res.df[["pn_m", "pe_m", "pd_m"]].to_numpy()[-1]
     assert np.linalg.norm(final - m.target_position()) <= m.tolerance_m
     assert not res.metrics["ground_contact"] and res.metrics["final_attitude_error_deg"] < 5.0
+
+
+def test_set_point_rows_follow_its_fields():
+    """A set point is the same row at every time (at rest, upright at its yaw, unit quaternion),
+    whatever the shape of the times asked for, and follows its fields when they change."""
+    from energympc.reference import SetPoint
+
+    sp = SetPoint((2.0, -1.0, -1.5), yaw_rad=0.6)
+    rows = sp.states(np.linspace(0.0, 3.0, 26))
+    assert rows.shape == (26, 13) and np.all(rows == rows[0])
+    assert np.array_equal(rows[0, 6:9], [2.0, -1.0, -1.5]) and not np.any(rows[0, :6])
+    assert rows[0, 9:13] == pytest.approx([np.cos(0.3), 0.0, 0.0, np.sin(0.3)], abs=1e-15)
+    assert sp.states(1.0).shape == (1, 13) and sp.states([0.0, 9.0]).shape == (2, 13)
+    rows[0, 6] = 99.0  # the caller owns what it got
+    assert sp.states(0.0)[0, 6] == 2.0
+    sp.position_m, sp.yaw_rad = (0.0, 0.0, -3.0), 0.0
+    assert np.array_equal(sp.states(0.0)[0, 6:13], [0.0, 0.0, -3.0, 1.0, 0.0, 0.0, 0.0])
