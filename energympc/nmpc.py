@@ -54,7 +54,9 @@ import casadi as ca
 import numpy as np
 
 from . import model as M
+from .codegen import DEFAULT_FLAGS
 from .errors import InputError
+from .fastcall import FastFunction
 from .ocp import NMPCConfig, build_ocp, l_nc
 from .parameters import Constraints, Params, load_params
 from .reference import Reference
@@ -212,7 +214,7 @@ class NMPCController:
         imax = cfg.i_max_a if math.isfinite(cfg.i_max_a) else 1e9
         plan = self._plan
         if plan is None:
-            cap = float(_throttle_cap_map(len(x) - M.NX_BASE, 1)(x, 0.0, self.pv, vmin, imax))
+            cap = float(self._caps(np.asarray(x, float)[None, :], np.zeros(1), vmin, imax)[0])
         else:
             X, U = self.ocp.unpack(plan[1])
             dd = np.concatenate([U[:1, 3], U[:, 3], U[-1:, 3]])  # the present state, the nodes
@@ -233,12 +235,22 @@ class NMPCController:
     def _caps(self, X: np.ndarray, dd: np.ndarray, vmin: float, imax: float) -> np.ndarray:
         """Throttle caps at the states ``X`` (n, nx) with differential commands ``dd`` (n,)."""
         f = _throttle_cap_map(X.shape[1] - M.NX_BASE, X.shape[0])
-        return np.asarray(f(X.T, dd, self.pv, vmin, imax)).ravel()
+        a = f.arg
+        a["x"].T[...] = X
+        a["dd"][:] = dd
+        a["p"][:] = self.pv
+        a["vmin"][:] = vmin
+        a["imax"][:] = imax
+        f.call()
+        return f.res["cap"].copy()
 
     def _battery_slacks(self, x: np.ndarray, u: np.ndarray, info: dict) -> None:
         """Shortfall of the applied input against the battery limits (module docstring)."""
         cfg = self.cfg
-        v, cur = (float(a) for a in _pack_operating(len(x) - M.NX_BASE)(x, u, self.pv))
+        f = _pack_operating(len(x) - M.NX_BASE)
+        f.arg["x"][:], f.arg["u"][:], f.arg["p"][:] = x, u, self.pv
+        f.call()
+        v, cur = float(f.res["V"][0]), float(f.res["I"][0])
         v_cell = v / float(self.params.battery["cells"])
         info["battery_slack_v"] = max(0.0, cfg.v_min_cell_v - v_cell)
         info["battery_slack_a"] = max(0.0, cur - cfg.i_max_a)
@@ -447,29 +459,28 @@ class NMPCController:
 
 # --------------------------------------------------------------------------------------------
 @lru_cache(maxsize=8)
-def _throttle_cap_map(n_rc: int, n: int) -> ca.Function:
+def _throttle_cap_map(n_rc: int, n: int) -> FastFunction:
     """The model's throttle cap (dF only) over the ``n`` nodes of a plan, compiled once per
-    shape (cached by :mod:`energympc.codegen`)."""
-    from .codegen import compile_functions
-
+    shape (cached by :mod:`energympc.codegen`), called on preallocated buffers: evaluated every
+    step with battery limits, where a call through CasADi costs ~60 us."""
     f = M.get_model(n_rc).throttle_cap
     x, dd = ca.SX.sym("x", f.size1_in(0), n), ca.SX.sym("dd", n)
     p, vmin, imax = ca.SX.sym("p", M.NP), ca.SX.sym("vmin"), ca.SX.sym("imax")
     caps = [f(x[:, k], dd[k], p, vmin, imax)[0] for k in range(n)]
-    g = ca.Function(f"nmpc_throttle_cap_{n_rc}_{n}", [x, dd, p, vmin, imax], [ca.vertcat(*caps)])
-    return compile_functions([g], g.name())[g.name()]
+    g = ca.Function(f"nmpc_throttle_cap_{n_rc}_{n}", [x, dd, p, vmin, imax], [ca.vertcat(*caps)],
+                    ["x", "dd", "p", "vmin", "imax"], ["cap"])  # fmt: skip
+    return FastFunction(g, flags=DEFAULT_FLAGS)
 
 
 @lru_cache(maxsize=4)
-def _pack_operating(n_rc: int) -> ca.Function:
-    """(x, u, p) -> (terminal voltage [V], current [A]) of the model, compiled: evaluated every
-    step with battery limits, where CasADi's virtual machine costs ~60 us a call."""
-    from .codegen import compile_functions
-
+def _pack_operating(n_rc: int) -> FastFunction:
+    """(x, u, p) -> (terminal voltage [V], current [A]) of the model, as
+    :func:`_throttle_cap_map`."""
     x, u, p = ca.SX.sym("x", M.NX_BASE + n_rc), ca.SX.sym("u", M.NU), ca.SX.sym("p", M.NP)
     V, cur, _, _ = M.operating_point(x, u, p)
-    g = ca.Function(f"nmpc_pack_operating_{n_rc}", [x, u, p], [V, cur])
-    return compile_functions([g], g.name())[g.name()]
+    g = ca.Function(f"nmpc_pack_operating_{n_rc}", [x, u, p], [V, cur], ["x", "u", "p"],
+                    ["V", "I"])  # fmt: skip
+    return FastFunction(g, flags=DEFAULT_FLAGS)
 
 
 @lru_cache(maxsize=8)
