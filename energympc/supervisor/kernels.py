@@ -2,8 +2,9 @@
 for <= 0.1 ms of the supervisor's own work a step; see ``energympc bench``).
 
 A Python call of a CasADi function costs ~50 us; the supervisor made some ten a period. Here
-the same equations (the model's ``step``, ``voltage``, ``rotation_matrix``, ``quat_mul``, the
-landing prediction of :mod:`.checks`) are merged into two functions, each called once a period
+the same equations (the model's ``step`` and ``voltage``, the landing prediction of
+:mod:`.checks`, the attitude measures of :mod:`energympc.quaternion` term for term) are merged
+into two functions, each called once a period
 through :class:`energympc.fastcall.FastFunction` (ctypes on preallocated buffers):
 
 - before the primary's step, :func:`pre_function`: the estimate check's one-period prediction
@@ -33,7 +34,7 @@ import numpy as np
 
 from ..delay import DelayCompensator, propagate_expr
 from ..fastcall import FastFunction
-from ..model import NP, NU, NX, NX_BASE, get_model, quat_conj, quat_mul, rotation_matrix
+from ..model import NP, NU, NX, NX_BASE, get_model
 from .checks import BatteryCheck, landing_voltage_expr
 from .config import SupervisorConfig
 from .shaping import landing_time_s
@@ -51,24 +52,24 @@ def _unit_quaternion(x):
 
 def jump_distances(x_meas, x_pred):
     """(|p_meas - p_pred| [m], |v_meas - v_pred| [m/s], rotation angle between the attitudes
-    [rad]: 2 acos |w| of q_pred^-1 o q_meas, :func:`energympc.quaternion.angle_error_rad`)."""
-    dq = quat_mul(quat_conj(x_pred[9:13]), x_meas[9:13])
+    [rad]: 2 acos |q_meas . q_pred|, as :func:`energympc.quaternion.angle_error_rad`)."""
+    dot = ca.fabs(ca.dot(x_meas[9:13], x_pred[9:13]))
     return ca.vertcat(
         ca.norm_2(x_meas[6:9] - x_pred[6:9]),
         ca.norm_2(x_meas[0:3] - x_pred[0:3]),
-        2 * ca.acos(ca.fmin(ca.fabs(dq[0]), 1.0)),
+        2 * ca.acos(ca.fmin(dot, 1.0)),
     )
 
 
 @lru_cache(maxsize=8)
 def plan_envelope(nx: int, n: int) -> ca.Function:
     """X (nx, n) -> (highest NED z [m], largest tilt [rad]) over the nodes (columns) of a plan;
-    the tilt is the angle between the body z axis and down, acos R(q)[2, 2]
-    (:func:`energympc.quaternion.tilt_rad`)."""
+    the tilt is the angle between the body z axis and down, acos(1 - 2 (qx^2 + qy^2)), as
+    :func:`energympc.quaternion.tilt_rad`."""
     X = ca.SX.sym("X", nx, n)
-    tilts = [ca.acos(ca.fmin(ca.fmax(rotation_matrix(X[9:13, k])[2, 2], -1.0), 1.0))
-             for k in range(n)]  # fmt: skip
-    return ca.Function("sup_envelope", [X], [ca.mmax(X[8, :]), ca.mmax(ca.vertcat(*tilts))])
+    c = 1 - 2 * (X[10, :] ** 2 + X[11, :] ** 2)
+    tilts = ca.acos(ca.fmin(ca.fmax(c, -1.0), 1.0))
+    return ca.Function("sup_envelope", [X], [ca.mmax(X[8, :]), ca.mmax(tilts)])
 
 
 @lru_cache(maxsize=2)
