@@ -12,7 +12,10 @@ act on the state it was planned for. The same propagation serves the supervisor 
 
 Integration: :func:`energympc.model.rk4` (through ``get_model().step``) on piecewise-constant
 inputs, split at every instant a sent command takes effect, sub-steps of at most ``max_step_s``;
-the wind is unknown to the controller and taken as zero.
+the wind is unknown to the controller and taken as zero. A prediction may also be cut at a
+given instant: the supervisor cuts x_hat's at the next measurement time t + T (the delay is
+longer than a period, so the inputs up to there are known too) and its next jump check
+compares with the state there, instead of integrating that interval again.
 """
 
 from __future__ import annotations
@@ -44,15 +47,22 @@ def _substep() -> ca.Function:
     return ca.Function.conditional("delay_substep", [hold], step)
 
 
-def propagate_expr(x, U, DT, p):
-    """x (MX) after the RK4 sub-steps of lengths DT[k] with inputs U[:, k]; a sub-step with
-    DT[k] = 0 leaves x unchanged (the padding of a fixed number of sub-steps) and costs nothing.
-    Each sub-step calls one compiled step (not inlined: small code, kept in the CPU's cache).
-    Shared by :func:`_propagator` and the supervisor's compiled period (supervisor.kernels)."""
+def propagate_states(x, U, DT, p) -> list:
+    """[x, x_1, ..., x_K]: x (MX) and the states after each of the RK4 sub-steps of lengths
+    DT[k] with inputs U[:, k]; a sub-step with DT[k] = 0 leaves x unchanged (the padding of a
+    fixed number of sub-steps) and costs nothing. Each sub-step calls one compiled step (not
+    inlined: small code, kept in the CPU's cache). Shared by :func:`_propagator` and the
+    supervisor's compiled period (supervisor.kernels)."""
     sub = _substep()
+    xs = [x]
     for k in range(U.shape[1]):
-        x = sub(DT[k] != 0, x, U[:, k], p, DT[k])
-    return x
+        xs.append(sub(DT[k] != 0, xs[-1], U[:, k], p, DT[k]))
+    return xs
+
+
+def propagate_expr(x, U, DT, p):
+    """x (MX) after the sub-steps of :func:`propagate_states`."""
+    return propagate_states(x, U, DT, p)[-1]
 
 
 @lru_cache(maxsize=4)
@@ -157,36 +167,59 @@ class DelayCompensator:
         n = max(1, math.ceil((b - a) / self.max_step_s - 1e-9))
         return n, (b - a) / n
 
-    def substeps(self, t0: float, t1: float) -> list[tuple[np.ndarray, float]]:
-        """[(u, dt)]: the RK4 sub-steps over [t0, t1] (each piece of constant input split into
-        equal sub-steps of at most ``max_step_s``)."""
+    def pieces(self, t0: float, t1: float, cut: float | None = None) -> list[tuple]:
+        """[(a, b, u)]: :meth:`InputHistory.pieces` of [t0, t1], also cut at ``cut`` [s] when
+        it falls inside (the prediction then passes through that instant exactly)."""
+        pieces = self.history.pieces(t0, t1)
+        if cut is None or not t0 + _EPS_S < cut < t1 - _EPS_S:
+            return pieces
         out = []
-        for a, b, u in self.history.pieces(t0, t1):
+        for a, b, u in pieces:
+            if a + _EPS_S < cut < b - _EPS_S:
+                out += [(a, cut, u), (cut, b, u)]
+            else:
+                out.append((a, b, u))
+        return out
+
+    def substeps(self, t0: float, t1: float, cut: float | None = None) -> list[tuple]:
+        """[(u, dt)]: the RK4 sub-steps over [t0, t1] (each of the :meth:`pieces` of constant
+        input split into equal sub-steps of at most ``max_step_s``)."""
+        out = []
+        for a, b, u in self.pieces(t0, t1, cut):
             n, dt = self._split(a, b)
             out += [(u, dt)] * n
         return out
 
-    def fill(self, t0: float, t1: float, U: np.ndarray, DT: np.ndarray) -> bool:
-        """:meth:`substeps` of [t0, t1] written into the rows of ``U`` (K, NU) and ``DT`` (K,),
-        as :func:`fill_segments` does; False (buffers unusable) when they need more than K."""
+    def fill(self, t0: float, t1: float, U: np.ndarray, DT: np.ndarray,
+             cut: float | None = None) -> int | None:  # fmt: skip
+        """:meth:`substeps` of [t0, t1] (cut at ``cut``) written into the rows of ``U`` (K, NU)
+        and ``DT`` (K,), as :func:`fill_segments` does. Returns the number of sub-steps over
+        [t0, ``cut``] (-1: no ``cut`` in [t0, t1]), or None (buffers unusable) when they need
+        more than K."""
         us, dts = [], []
-        for a, b, u in self.history.pieces(t0, t1):
+        inside = cut is not None and t0 - _EPS_S <= cut <= t1 + _EPS_S
+        k_cut = 0 if inside else -1
+        for a, b, u in self.pieces(t0, t1, cut):
             n, dt = self._split(a, b)
             us += [u] * n
             dts += [dt] * n
+            if inside and b <= cut + _EPS_S:
+                k_cut = len(dts)
         k = len(dts)
         if k > len(DT):
-            return False
+            return None
         U[:k] = us  # two writes in all (each numpy call costs ~1 us, whatever its size)
         DT[:] = dts + [0.0] * (len(DT) - k)
-        return True
+        return k_cut
 
-    def propagate(self, t0: float, x0: np.ndarray, t1: float) -> np.ndarray:
-        """State at ``t1`` from ``x0`` at ``t0`` under the recorded inputs (RK4, no wind)."""
+    def propagate(self, t0: float, x0: np.ndarray, t1: float,
+                  cut: float | None = None) -> np.ndarray:  # fmt: skip
+        """State at ``t1`` from ``x0`` at ``t0`` under the recorded inputs (RK4, no wind; the
+        sub-steps cut at ``cut`` too, see :meth:`pieces`)."""
         x = np.array(x0, float)
         if t1 <= t0:
             return x
-        steps = self.substeps(t0, t1)
+        steps = self.substeps(t0, t1, cut)
         fc = self._fc
         xin, U, DT, xn = fc.arg["x"], fc.arg["U"].T, fc.arg["DT"], fc.res["xn"]
         xin[:] = x
@@ -199,9 +232,11 @@ class DelayCompensator:
         x[9:13] /= np.linalg.norm(x[9:13])
         return x
 
-    def predict(self, t: float, x_meas: np.ndarray) -> tuple[float, np.ndarray]:
-        """(t + d, x_hat(t + d)): where the next command will find the vehicle."""
-        return t + self.delay_s, self.propagate(t, x_meas, t + self.delay_s)
+    def predict(self, t: float, x_meas: np.ndarray,
+                cut: float | None = None) -> tuple[float, np.ndarray]:  # fmt: skip
+        """(t + d, x_hat(t + d)): where the next command will find the vehicle (the sub-steps
+        cut at ``cut``: the supervisor's next measurement time, see supervisor.kernels)."""
+        return t + self.delay_s, self.propagate(t, x_meas, t + self.delay_s, cut)
 
 
 class DelayCompensated:

@@ -57,11 +57,12 @@ def compensator(rng, t_now: float) -> DelayCompensator:
     return comp
 
 
-def reference_propagate(comp: DelayCompensator, t0: float, x0: np.ndarray, t1: float):
+def reference_propagate(comp: DelayCompensator, t0: float, x0: np.ndarray, t1: float,
+                        cut: float | None = None):  # fmt: skip
     """The prediction step by step through the model's CasADi ``step`` (no padding, no
     compiled code): what every fast path must reproduce."""
     x = np.array(x0, float)
-    for u, dt in comp.substeps(t0, t1):
+    for u, dt in comp.substeps(t0, t1, cut):
         x = np.asarray(get_model().step(x, u, PV, np.zeros(3), dt)).ravel()
     x[9:13] /= np.linalg.norm(x[9:13])
     return x
@@ -108,18 +109,70 @@ def test_prediction_and_jump_distances_agree_on_every_path():
                 np.linalg.norm(x_meas[0:3] - x_pred[0:3]),
                 float(quat.angle_error_rad(x_meas[9:13], x_pred[9:13])))  # fmt: skip
         for k in (fast, slow):
-            j, xh = k.predict(t, x_meas, (t0, x_last), t_hat)
-            assert np.max(np.abs(xh - x_hat)) < 1e-10
+            j, xh, xn = k.predict(t, x_meas, (t0, x_last, None), t_hat)
+            assert np.max(np.abs(xh - x_hat)) < 1e-10 and xn is None
             assert np.max(np.abs(np.subtract(j, jump))) < 1e-10
             assert np.max(np.abs(k.pre.res["x_pred"] - x_pred)) < 1e-10
         # and the delay compensator's own (chunked, compiled) propagation
         assert np.max(np.abs(comp.propagate(t, x_meas, t_hat) - x_hat)) < 1e-10
         # an interval with more sub-steps than the call holds is left to the general path
         long_ago = t - 0.011 * (PRE_SEGMENTS + 1)
-        j, xh = fast.predict(t, x_meas, (long_ago, x_last), t_hat)
+        j, xh, _ = fast.predict(t, x_meas, (long_ago, x_last, None), t_hat)
         assert j is None and np.max(np.abs(xh - x_hat)) < 1e-10
         assert np.max(np.abs(comp.propagate(long_ago, x_last, t)
                              - reference_propagate(comp, long_ago, x_last, t))) < 1e-10  # fmt: skip
+
+
+@needs_cc
+def test_the_next_jump_check_compares_with_the_state_the_delay_prediction_passes():
+    """The delay prediction at t, cut at the next period's time t + T, passes through the
+    state the next jump check needs: the inputs over [t, t + T] were all sent before t (the
+    delay is longer than a period). The kept state gives that check's distances (and the cut
+    prediction the general path's x_hat) without integrating the interval again."""
+    rng = np.random.default_rng(RNG_SEED + 1)
+    for _ in range(6):
+        t = 0.5 + float(rng.uniform(0, 0.02))
+        comp = compensator(rng, t - 0.001)
+        assert comp.delay_s > 0.02
+        fast, slow = kernels(comp, True), kernels(comp, False)
+        x_prev = random_state(rng)
+        t_hat, t_next = t + comp.delay_s, t + 0.02
+        x_hat = reference_propagate(comp, t, x_prev, t_hat, cut=t_next)
+        assert np.max(np.abs(comp.predict(t, x_prev, t_next)[1] - x_hat)) < 1e-10
+        kept = []
+        for k in (fast, slow):
+            _, xh, xn = k.predict(t, x_prev, None, t_hat, t_next)
+            assert np.max(np.abs(xh - x_hat)) < 1e-10
+            x_at_next = xn.copy()
+            x_at_next[9:13] /= np.linalg.norm(x_at_next[9:13])
+            assert np.max(np.abs(x_at_next - reference_propagate(comp, t, x_prev, t_next))) < 1e-10
+            kept.append(xn)
+        # the next period: this period's command goes out, the next measurement comes in
+        comp.record(t, random_command(rng), 0.002)
+        x_meas = reference_propagate(comp, t, x_prev, t_next)
+        x_meas[0:9] += rng.normal(0, 0.01, 9)
+        q = x_meas[9:13] + rng.normal(0, 0.01, 4)
+        x_meas[9:13] = q / np.linalg.norm(q)
+        for k, xn in zip((fast, slow), kept, strict=True):
+            fresh, _, _ = k.predict(t_next, x_meas, (t, x_prev, None), t_next + comp.delay_s)
+            reused, _, _ = k.predict(t_next, x_meas, (t, x_prev, xn), t_next + comp.delay_s)
+            assert np.max(np.abs(np.subtract(reused, fresh))) < 1e-10
+            assert min(fresh) > 0.0  # the measurement was off the prediction: real distances
+
+
+def test_a_kept_prediction_is_used_only_for_the_next_check_after_a_finite_estimate():
+    from energympc.supervisor.checks import EstimateCheck
+
+    est = EstimateCheck(CFG, lambda t0, x0, t1: x0)
+    x, x_next = random_state(np.random.default_rng(RNG_SEED)), np.full(NX, 0.5)
+    est.reset(0.0, x)
+    est.accept(0.02, x, [], (0.04, x_next))
+    assert est.start(0.04)[2] is x_next
+    assert est.start(0.05)[2] is None  # a late period: predicted afresh
+    est.accept(0.04, x, ["nonfinite_state"], (0.06, x_next))
+    assert est.start(0.06) is None  # after a dead-reckoned period: nothing to check against
+    est.accept(0.06, x, [])
+    assert est.start(0.08)[2] is None
 
 
 def plan_info(rng, n: int = 26, n_rc: int = 2, with_u: bool = True) -> dict:
@@ -216,7 +269,8 @@ def test_without_a_compiler_the_casadi_functions_run_on_the_same_buffers(monkeyp
     slow = kernels(comp, None)
     assert fast.pre.compiled and not slow.pre.compiled
     x_meas, x_last = random_state(rng), random_state(rng)
-    out = [k.predict(0.51, x_meas, (0.49, x_last), 0.51 + comp.delay_s) for k in (fast, slow)]
+    out = [k.predict(0.51, x_meas, (0.49, x_last, None), 0.51 + comp.delay_s)
+           for k in (fast, slow)]  # fmt: skip
     assert np.max(np.abs(out[0][1] - out[1][1])) < 1e-10
     assert math.isclose(out[0][0][0], out[1][0][0], abs_tol=1e-10)
 

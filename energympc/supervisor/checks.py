@@ -36,6 +36,10 @@ from ..parameters import Params
 from .config import V_MARGIN_CELL_V, SupervisorConfig
 from .shaping import landing_time_s
 
+# a kept prediction is for the check at t when its time is within this of t [s] (the periods
+# of a loop add up in floating point)
+_SAME_TIME_S = 1e-9
+
 
 # --------------------------------------------------------------------------------------------
 def hover_state() -> np.ndarray:
@@ -55,6 +59,11 @@ class EstimateCheck:
         est.reset(0.0, x0)
         x, faults = est.check(0.02, x_meas)     # faults: [], ["state_jump"], ["nonfinite_state"]
         est.accept(0.02, x, faults)             # at the end of the period
+
+    ``accept`` may also keep the prediction of the next estimate from ``x``, (t_next, x_next):
+    the supervisor's delay prediction passes through the next measurement time, and the next
+    check compares with that state instead of integrating the same interval again
+    (:meth:`start` hands it out when its time is the check's).
     """
 
     def __init__(self, cfg: SupervisorConfig, propagate: Callable):
@@ -65,17 +74,21 @@ class EstimateCheck:
         self.last_t: float | None = None
         self.last_good_t: float | None = None
         self.last_x: np.ndarray | None = None  # last finite estimate
+        self.next: tuple[float, np.ndarray] | None = None  # (t, x) predicted from last_x
         if x0 is not None:
             x0 = np.asarray(x0, float)
             if x0.shape == (NX,) and np.all(np.isfinite(x0)):
                 self.last_t = self.last_good_t = t0
                 self.last_x = x0.copy()
 
-    def start(self, t: float) -> tuple[float, np.ndarray] | None:
-        """(t0, x0): where the jump check at ``t`` predicts from (the previous period's finite
-        estimate); None when there is nothing to check against."""
+    def start(self, t: float) -> tuple[float, np.ndarray, np.ndarray | None] | None:
+        """(t0, x0, x_pred): where the jump check at ``t`` predicts from (the previous period's
+        finite estimate) and the prediction from it at ``t`` kept by :meth:`accept` (None when
+        none was, or for another time); None when there is nothing to check against."""
         if self.last_x is not None and self.last_good_t == self.last_t and t > self.last_t:
-            return self.last_t, self.last_x
+            nxt = self.next
+            x_pred = nxt[1] if nxt is not None and abs(nxt[0] - t) <= _SAME_TIME_S else None
+            return self.last_t, self.last_x, x_pred
         return None
 
     def check(self, t: float, x_meas: np.ndarray, jump=None) -> tuple[np.ndarray, list[str]]:
@@ -96,7 +109,7 @@ class EstimateCheck:
             return self.propagate(self.last_t, self.last_x, t), faults
         start = self.start(t) if jump is None else None
         if start is not None:
-            x_pred = self.propagate(*start, t)
+            x_pred = self.propagate(start[0], start[1], t)
             dp = np.linalg.norm(x_meas[6:9] - x_pred[6:9])
             dv = np.linalg.norm(x_meas[0:3] - x_pred[0:3])
             da = float(quat.angle_error_rad(x_meas[9:13], x_pred[9:13]))
@@ -108,12 +121,18 @@ class EstimateCheck:
                 faults.append("state_jump")
         return x_meas, faults
 
-    def accept(self, t: float, x: np.ndarray, faults: list[str]) -> None:
+    def accept(self, t: float, x: np.ndarray, faults: list[str],
+               predicted: tuple[float, np.ndarray] | None = None) -> None:  # fmt: skip
         """End of the period at ``t``: ``x`` becomes the reference of the next jump check
-        unless the estimate was non-finite (the first finite one after it is not checked)."""
+        unless the estimate was non-finite (the first finite one after it is not checked);
+        ``predicted`` = (t_next, x_next): the state at t_next predicted from ``x`` under the
+        inputs sent (kept for the next check)."""
         if "nonfinite_state" not in faults:
             self.last_good_t = t
             self.last_x = np.array(x, float)
+            self.next = predicted
+        else:
+            self.next = None
         self.last_t = t
 
 

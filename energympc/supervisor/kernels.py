@@ -7,9 +7,11 @@ the same equations (the model's ``step`` and ``voltage``, the landing prediction
 into two functions, each called once a period
 through :class:`energympc.fastcall.FastFunction` (ctypes on preallocated buffers):
 
-- before the primary's step, :func:`pre_function`: the estimate check's one-period prediction
-  from the last accepted state and its distances to the measurement (position, velocity,
-  attitude angle), and the delay-compensated state x_hat(t + d) the primary solves from;
+- before the primary's step, :func:`pre_function`: the delay-compensated state x_hat(t + d)
+  the primary solves from, and the state it passes at the next measurement time t + T (kept
+  for the next period); the estimate check's distances of the measurement (position,
+  velocity, attitude angle) from the state the previous period's call kept for now (or, when
+  there is none, from a one-period prediction from the last accepted state);
 - after it, :func:`post_function`: the plan's highest NED z and largest tilt (the envelope
   check), and the loaded pack voltages of the battery check (present state under the last
   command, end of a landing started one horizon from now, every node of the plan).
@@ -32,7 +34,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ..delay import DelayCompensator, propagate_expr
+from ..delay import DelayCompensator, propagate_expr, propagate_states
 from ..fastcall import FastFunction
 from ..model import NP, NU, NX, NX_BASE, get_model
 from .checks import BatteryCheck, landing_voltage_expr
@@ -74,20 +76,29 @@ def plan_envelope(nx: int, n: int) -> ca.Function:
 
 @lru_cache(maxsize=2)
 def pre_function(segments: int = PRE_SEGMENTS) -> ca.Function:
-    """(x_meas, x_last, U_check (4, K), DT_check (1, K), U_delay, DT_delay, p) -> (x_pred: the
-    state at the measurement's time from x_last (normalised), x_hat: the state a delay after it
-    from x_meas (its quaternion normalised by the caller, with numpy as
-    :meth:`energympc.delay.DelayCompensator.propagate`: the same bits), jump:
-    :func:`jump_distances` of x_meas from x_pred)."""
+    """(x_meas, x_last, U_check (4, K), DT_check (1, K), U_delay, DT_delay, k_next, p) ->
+
+    - x_pred: the state at the measurement's time from x_last (normalised; all DT_check = 0
+      when x_last is that state already: the previous call's x_next);
+    - x_hat: the state a delay after it from x_meas (its quaternion normalised by the caller,
+      with numpy as :meth:`energympc.delay.DelayCompensator.propagate`: the same bits);
+    - x_next: the state of that prediction after its first k_next sub-steps (the next
+      period's measurement time; not normalised; x_meas for k_next <= 0);
+    - jump: :func:`jump_distances` of x_meas from x_pred."""
     x_meas, x_last, p = ca.MX.sym("x_meas", NX), ca.MX.sym("x_last", NX), ca.MX.sym("p", NP)
     Uc, DTc = ca.MX.sym("U_check", NU, segments), ca.MX.sym("DT_check", 1, segments)
     Ud, DTd = ca.MX.sym("U_delay", NU, segments), ca.MX.sym("DT_delay", 1, segments)
+    k_next = ca.MX.sym("k_next")
     x_pred = _unit_quaternion(propagate_expr(x_last, Uc, DTc, p))
-    x_hat = propagate_expr(x_meas, Ud, DTd, p)
-    return ca.Function(f"sup_pre_{segments}", [x_meas, x_last, Uc, DTc, Ud, DTd, p],
-                       [x_pred, x_hat, jump_distances(x_meas, x_pred)],
-                       ["x_meas", "x_last", "U_check", "DT_check", "U_delay", "DT_delay", "p"],
-                       ["x_pred", "x_hat", "jump"])  # fmt: skip
+    xs = propagate_states(x_meas, Ud, DTd, p)
+    x_next = xs[0]
+    for k in range(1, segments + 1):  # if_else: a later (padded) sub-step's numbers unread
+        x_next = ca.if_else(k_next == k, xs[k], x_next)
+    return ca.Function(f"sup_pre_{segments}",
+                       [x_meas, x_last, Uc, DTc, Ud, DTd, k_next, p],
+                       [x_pred, xs[-1], x_next, jump_distances(x_meas, x_pred)],
+                       ["x_meas", "x_last", "U_check", "DT_check", "U_delay", "DT_delay",
+                        "k_next", "p"], ["x_pred", "x_hat", "x_next", "jump"])  # fmt: skip
 
 
 @lru_cache(maxsize=8)
@@ -150,6 +161,7 @@ class StepKernels:
         self._check = (a["U_check"].T, a["DT_check"], a["x_last"])
         self._delay = (a["U_delay"].T, a["DT_delay"])
         self._x_meas, self._jump, self._x_hat = a["x_meas"], r["jump"], r["x_hat"]
+        self._k_next, self._x_next = a["k_next"], r["x_next"]
         self._post: dict[tuple[int, int], tuple] = {}
 
     def post(self, n_rc: int, n: int) -> FastFunction:
@@ -171,31 +183,45 @@ class StepKernels:
             self._post[(n_rc, n)] = bufs
         return bufs
 
-    def predict(self, t: float, x_meas: np.ndarray, start: tuple | None, t_hat: float | None):
+    def predict(self, t: float, x_meas: np.ndarray, start: tuple | None, t_hat: float | None,
+                t_next: float | None = None):  # fmt: skip
         """One call for the estimate check and the delay prediction, from a finite ``x_meas``
-        at ``t``: ``start`` = (t0, x0) the check predicts from (None: no check), ``t_hat`` the
-        time of the delay prediction (None: none). Returns (jump distances (dp [m], dv [m/s],
-        da [rad]) or None, x_hat or None): None where this call could not do it (more
-        sub-steps than it holds), or was not asked."""
+        at ``t``: ``start`` = (t0, x0, x_pred) the check predicts from (None: no check;
+        x_pred: the state at ``t`` predicted from x0 already, the ``x_next`` of the call at t0,
+        or None), ``t_hat`` the time of the delay prediction (None: none), cut at ``t_next``
+        (the next period's measurement time). Returns (jump distances (dp [m], dv [m/s],
+        da [rad]) or None, x_hat or None, x_next: the state the delay prediction passes at
+        ``t_next``, or None): None where this call could not do it (more sub-steps than it
+        holds, ``t_next`` outside [t, t_hat]), or was not asked."""
         comp = self.comp
         check = delay = False
+        k_next = -1
         if start is not None:
             U, DT, x_last = self._check
-            check = comp.fill(start[0], t, U, DT)
-            if check:
+            if start[2] is not None:  # predicted by the last call: nothing to integrate
+                DT[:] = 0.0
+                x_last[:] = start[2]
+                check = True
+            elif comp.fill(start[0], t, U, DT) is not None:
                 x_last[:] = start[1]
+                check = True
         if t_hat is not None and t_hat > t:
-            delay = comp.fill(t, t_hat, *self._delay)
+            k = comp.fill(t, t_hat, *self._delay, cut=t_next)
+            if k is not None:
+                delay, k_next = True, k
         if not (check or delay):
-            return None, None
+            return None, None, None
         self._x_meas[:] = x_meas
+        self._k_next[0] = k_next
         self.pre.call()
-        x_hat = None
+        x_hat = x_next = None
         if delay:
             x_hat = self._x_hat.copy()
             q = x_hat[9:13]
             q /= math.sqrt(q.dot(q))  # np.linalg.norm(q), bit for bit, without its overhead
-        return (self._jump.tolist() if check else None), x_hat
+            if k_next > 0:
+                x_next = self._x_next.copy()
+        return (self._jump.tolist() if check else None), x_hat, x_next
 
     def plan(self, x: np.ndarray, info: dict, u_last: np.ndarray, u=None) -> PlanNumbers | None:
         """One call for the envelope and battery checks of the plan in ``info`` (``predicted_x``

@@ -150,7 +150,7 @@ class Supervisor:
             self._preflight(t, x_meas, reference)
         own0 = time.perf_counter()
         wall0 = self.clock()
-        x, est_faults, x_hat = self._estimate(t, x_meas)
+        x, est_faults, x_hat, x_next = self._estimate(t, x_meas)
         ref = self.shaper.safe(t, reference)
         if "nonfinite_state" not in est_faults:  # no primary step without a finite estimate
             p = self._solve_primary(t, x, x_hat, ref)
@@ -172,7 +172,7 @@ class Supervisor:
 
         if self.modes.mode == NMPC and not faults:
             self.shaper.integrate(t, x, ref)
-        self.estimate.accept(t, x, est_faults)
+        self.estimate.accept(t, x, est_faults, x_next)
         self.plans.remember(p.info, None if p.plan is None else p.plan.plan_finite)
         own_ms = (time.perf_counter() - own0 - p.wall_s - fallback_s) * 1e3
         return u, self._info(status, faults, p, info_f, step_ms, latency_ms, own_ms)
@@ -184,20 +184,27 @@ class Supervisor:
         x0 = np.asarray(x_meas, float)
         if x0.shape == (NX,) and np.all(np.isfinite(x0)):
             ref0 = self.shaper.safe(t, reference)
-            t_hat, x_hat = self.comp.predict(t, x0) if self.cfg.delay_compensation else (t, x0)
+            t_hat, x_hat = (self.comp.predict(t, x0, t + self.cfg.control_period_s)
+                            if self.cfg.delay_compensation else (t, x0))  # fmt: skip
             _, info, _ = self._primary_step(t_hat, x_hat, ref0, t)
             self.kernels.plan(x0, info, self.comp.history.last)  # builds the call for its plan
         self._initialised = True
 
-    def _estimate(self, t: float, x_meas) -> tuple[np.ndarray, list[str], np.ndarray | None]:
-        """(state to control from, faults of the estimate, x_hat(t + d) or None): for a finite
-        estimate the jump check's prediction and the delay prediction in one compiled call."""
+    def _estimate(self, t: float, x_meas) -> tuple[np.ndarray, list[str], np.ndarray | None,
+                                                   tuple | None]:  # fmt: skip
+        """(state to control from, faults of the estimate, x_hat(t + d) or None, (t + T, the
+        state there on the way to x_hat) or None): for a finite estimate the jump check and the
+        delay prediction in one compiled call (the delay prediction is cut at the next period's
+        time T later: the next jump check compares with the state there)."""
         x_meas = np.asarray(x_meas, float)
         if x_meas.shape != (NX,) or not np.isfinite(x_meas).all():
-            return (*self.estimate.check(t, x_meas), None)
+            return (*self.estimate.check(t, x_meas), None, None)
+        t_next = t + self.cfg.control_period_s
         t_hat = t + self.comp.delay_s if self.cfg.delay_compensation else None
-        jump, x_hat = self.kernels.predict(t, x_meas, self.estimate.start(t), t_hat)
-        return (*self.estimate.check(t, x_meas, jump), x_hat)
+        jump, x_hat, x_next = self.kernels.predict(t, x_meas, self.estimate.start(t), t_hat,
+                                                   t_next)  # fmt: skip
+        nxt = None if x_next is None else (t_next, x_next)
+        return (*self.estimate.check(t, x_meas, jump), x_hat, nxt)
 
     def _solve_primary(self, t: float, x: np.ndarray, x_hat, ref: Reference) -> _Primary:
         """The primary's step from the delay-compensated state ``x_hat`` (predicted here when
@@ -205,7 +212,7 @@ class Supervisor:
         if not self.cfg.delay_compensation:
             t_hat, x_hat = t, x
         elif x_hat is None:
-            t_hat, x_hat = self.comp.predict(t, x)
+            t_hat, x_hat = self.comp.predict(t, x, t + self.cfg.control_period_s)
         else:
             t_hat = t + self.comp.delay_s
         ref_n = self.shaper.for_primary(ref)
