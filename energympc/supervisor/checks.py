@@ -31,6 +31,7 @@ from ..model import (
     battery_state,
     battery_symbols,
     get_model,
+    rk4,
 )
 from ..parameters import Params
 from .config import V_MARGIN_CELL_V, SupervisorConfig
@@ -235,30 +236,36 @@ def _voltage_map(n_rc: int, n: int) -> ca.Function:
     return compile_functions([f], f.name())[f.name()]
 
 
+# RK4 steps of the landing prediction (see landing_voltage_expr)
+LANDING_STEPS = 2
+
+
 @lru_cache(maxsize=1)
 def _landing_parts() -> tuple[ca.Function, ca.Function]:
-    """(quarter, trimmed): one RK4 step of the pack while the vehicle hovers held still, the
-    commands trimmed to the pack voltage at its start (xl, p, servo commands (2), hover
-    effective throttle, h [s]) -> xl; and the pack terminal voltage at that trim (xl, p, de)."""
+    """(rates, trimmed): the state's rates while the vehicle hovers held still, the commands
+    trimmed to the pack voltage of that state (xl, p, servo commands (2), hover effective
+    throttle) -> x_dot (zero but for the pack's entries: ``get_model().f``); and the pack
+    terminal voltage at that trim (xl, p, de)."""
     xl, p = ca.SX.sym("xl", NX), ca.SX.sym("p", NP)
-    us, de, h = ca.SX.sym("us", 2), ca.SX.sym("de"), ca.SX.sym("h")
+    us, de = ca.SX.sym("us", 2), ca.SX.sym("de")
     soc, v_rc = battery_state(xl)
     d, dd, v, _ = propulsion.pack_state_for_effective(de, 0.0, soc, v_rc, battery_symbols(p))
-    xn = get_model().step(xl, ca.vertcat(us, d, dd), p, ca.DM.zeros(3), h)
-    held = ca.vertcat(xl[:ISOC], xn[ISOC:])  # the vehicle held still, the pack moves on
-    return (ca.Function("sup_landing_quarter", [xl, p, us, de, h], [held]),
+    xdot = get_model().f(xl, ca.vertcat(us, d, dd), p, ca.DM.zeros(3))
+    held = ca.vertcat(ca.DM.zeros(ISOC), xdot[ISOC:])  # the vehicle held still, the pack moves on
+    return (ca.Function("sup_landing_rates", [xl, p, us, de], [held]),
             ca.Function("sup_landing_trimmed", [xl, p, de], [v]))  # fmt: skip
 
 
 def landing_voltage_expr(x, p, us, de, T):
     """Pack terminal voltage [V] after hovering for T from the battery state of x: the
-    model's RK4 (4 steps: the pack's time constants are >= 30 s), the commands re-trimmed to
-    the pack voltage at every step (the exact inverse of the voltage-dependent propulsion).
-    SX arguments inline the steps; MX ones call them (small compiled code, supervisor.kernels)."""
-    quarter, trimmed = _landing_parts()
-    xl = x
-    for _ in range(4):
-        xl = quarter(xl, p, us, de, T / 4)
+    model's RK4 (:func:`energympc.model.rk4`, :data:`LANDING_STEPS` steps) of the pack's rates,
+    the commands re-trimmed to the pack voltage at every stage (the exact inverse of the
+    voltage-dependent propulsion): hovering held still is an ODE of the pack state alone.
+    Within 6 mV of a 64-step solution over landings up to 40 s at any SOC (re-trimming once a
+    step instead made the prediction first order: up to 0.5 V high at a low SOC).
+    SX arguments inline the stages; MX ones call them (small compiled code, supervisor.kernels)."""
+    rates, trimmed = _landing_parts()
+    xl = rk4(lambda xs, _u, ps, _w: rates(xs, ps, us, de), x, None, p, None, T, LANDING_STEPS)
     return trimmed(xl, p, de)
 
 
