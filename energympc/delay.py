@@ -35,6 +35,7 @@ from .parameters import Params
 
 _SEGMENTS = 12  # sub-intervals integrated per compiled call (padded with dt = 0)
 _EPS_S = 1e-12  # times closer than this count as equal
+_PAD_S = -1e9  # effect time of a ring slot holding the initial input (InputHistory.track)
 
 
 @lru_cache(maxsize=1)
@@ -66,6 +67,49 @@ def propagate_expr(x, U, DT, p):
 
 
 @lru_cache(maxsize=4)
+def ring_substeps(ring: int, per_piece: int) -> ca.Function:
+    """(ring_t (R + 1), ring_u (NU, R), times (t0, t1, cut) [s], h [s]) -> (U (NU, K),
+    DT (1, K), before_cut (1, K), fits): :meth:`DelayCompensator.substeps` of [t0, t1] cut
+    at ``cut`` (as :meth:`DelayCompensator.fill`), from the commands of an
+    :meth:`InputHistory.track` ring of R slots that covers t0; K = 2 R ``per_piece`` slots,
+    the unused ones dt = 0 (skipped by :func:`propagate_states`). before_cut: 1 for the
+    sub-steps that end at or before ``cut``; fits: 0 when a piece needs more than
+    ``per_piece`` sub-steps (then the numbers are unusable). The same arithmetic as the Python
+    path (pieces, ceil, the division), so the same sub-steps bit for bit, but for a switch
+    less than 1e-12 s after another (that piece of <= 1e-12 s flies the earlier input)."""
+    R, S, eps = ring, per_piece, _EPS_S
+    ring_t, ring_u = ca.SX.sym("ring_t", R + 1), ca.SX.sym("ring_u", NU, R)
+    times, h = ca.SX.sym("times", 3), ca.SX.sym("h")
+    t0, t1, cut = times[0], times[1], times[2]
+    lo, hi = t0 + eps, t1 - eps
+    # the slots oldest first: the oldest command's input holds from t0 (the ring covers t0)
+    bounds, inputs = [t0], []
+    for j in range(R):
+        idx = ring_t[R] + j
+        idx = ca.if_else(idx >= R, idx - R, idx)
+        e = sum(ca.if_else(idx == i, ring_t[i], 0) for i in range(R))
+        inputs.append(sum(ca.if_else(idx == i, ring_u[:, i], 0) for i in range(R)))
+        if j:  # a switch time inside (lo, hi), else the end it is closer to
+            bounds.append(ca.if_else(e <= lo, t0, ca.if_else(e >= hi, t1, e)))
+    bounds.append(t1)
+    U, DT, before, fits = [], [], [], 1
+    for j in range(R):
+        a, b = bounds[j], bounds[j + 1]
+        c = ca.if_else(ca.logic_and(a + eps < cut, cut < b - eps), cut, b)
+        for p, q in ((a, c), (c, b)):
+            n = ca.fmax(1, ca.ceil((q - p) / h - 1e-9))
+            fits = ca.logic_and(fits, n <= S)
+            for k in range(S):
+                U.append(inputs[j])
+                DT.append(ca.if_else(k < n, (q - p) / n, 0))
+                before.append(q <= cut + eps)
+    return ca.Function(f"delay_ring_substeps_{R}_{S}", [ring_t, ring_u, times, h],
+                       [ca.horzcat(*U), ca.horzcat(*DT), ca.horzcat(*before), fits],
+                       ["ring_t", "ring_u", "times", "h"],
+                       ["U", "DT", "before_cut", "fits"])  # fmt: skip
+
+
+@lru_cache(maxsize=4)
 def _propagator(segments: int = _SEGMENTS) -> ca.Function:
     """(x, U (4, K), DT (1, K), p) -> x after K RK4 sub-steps of lengths DT with inputs U.
 
@@ -85,6 +129,44 @@ def fill_segments(steps: list, U: np.ndarray, DT: np.ndarray) -> None:
     DT[len(steps) :] = 0.0
 
 
+class Ring:
+    """The last R commands of an :class:`InputHistory` in buffers a compiled prediction reads
+    where they are (supervisor.kernels: nothing copied per period): effect times [s] in
+    ``times[:R]``, inputs in the rows of ``inputs`` (R, NU), the oldest slot's index in
+    ``times[R]``. The oldest command is in force until the next one; slots from before any
+    command hold the initial input from -1e9 s (:func:`ring_substeps` reads it)."""
+
+    def __init__(self, times: np.ndarray, inputs: np.ndarray):
+        if times.shape != (len(inputs) + 1,) or inputs.shape[1:] != (NU,):
+            raise ValueError("Ring: expected times (R + 1,) and inputs (R, NU)")
+        self.times, self.inputs, self.head = times, inputs, 0
+
+    def fill(self, history: InputHistory) -> None:
+        """The history's last R commands (padded with its initial input), oldest first."""
+        n = len(self.inputs)
+        ts, us = list(history._t)[-n:], list(history._u)[-n:]
+        pad = n - len(ts)
+        self.times[:pad] = _PAD_S
+        self.inputs[:pad] = history.u_initial
+        self.times[pad:n] = ts
+        if us:
+            self.inputs[pad:] = us
+        self.head = 0
+        self.times[n] = 0.0
+
+    def add(self, t_effect_s: float, u: np.ndarray) -> None:
+        """The newest command replaces the oldest."""
+        h = self.head
+        self.times[h] = t_effect_s
+        self.inputs[h] = u
+        self.head = h = (h + 1) % len(self.inputs)
+        self.times[-1] = h
+
+    def covers(self, t: float) -> bool:
+        """The ring holds the input in force at ``t`` [s] and every later one."""
+        return self.times[self.head] <= t + _EPS_S
+
+
 class InputHistory:
     """Commands sent to the actuators, as (time they take effect [s], u) in time order."""
 
@@ -93,12 +175,15 @@ class InputHistory:
         self.keep_s = keep_s
         self._t: deque = deque()
         self._u: deque = deque()
+        self._rings: list[Ring] = []  # see track()
 
     def reset(self, u_initial: np.ndarray | None = None) -> None:
         if u_initial is not None:
             self.u_initial = np.asarray(u_initial, float).copy()
         self._t.clear()
         self._u.clear()
+        for ring in self._rings:
+            ring.fill(self)
 
     def add(self, t_effect_s: float, u: np.ndarray) -> None:
         u = np.array(u, float)
@@ -109,6 +194,16 @@ class InputHistory:
         while len(self._t) > 2 and self._t[1] < t_effect_s - self.keep_s:
             self.u_initial = self._u.popleft()
             self._t.popleft()
+        for ring in self._rings:
+            ring.add(t_effect_s, u)
+
+    def track(self, times: np.ndarray, inputs: np.ndarray) -> Ring:
+        """Also keep the last R = len(inputs) commands in ``times`` and ``inputs`` as a
+        :class:`Ring` (filled now, updated by every :meth:`add`); returns it."""
+        ring = Ring(times, inputs)
+        ring.fill(self)
+        self._rings.append(ring)
+        return ring
 
     def input_at(self, t: float) -> np.ndarray:
         i = bisect_right(self._t, t + _EPS_S)
@@ -117,10 +212,13 @@ class InputHistory:
     def switch_times(self, t0: float, t1: float) -> list[float]:
         return [tk for tk in self._t if t0 + _EPS_S < tk < t1 - _EPS_S]
 
-    def pieces(self, t0: float, t1: float) -> list[tuple[float, float, np.ndarray]]:
-        """[(a, b, u)]: [t0, t1] cut at the :meth:`switch_times`, each piece with the input in
-        force at its start (:meth:`input_at`). Scans from the newest command backwards: the
-        intervals asked for end near the present, so a few entries are visited, not all."""
+    def pieces(self, t0: float, t1: float,
+               cut: float | None = None) -> list[tuple[float, float, np.ndarray]]:  # fmt: skip
+        """[(a, b, u)]: [t0, t1] cut at the :meth:`switch_times` (and at ``cut`` when it falls
+        inside: a prediction then passes through that instant exactly), each piece with the
+        input in force at its start (:meth:`input_at`). Scans from the newest command
+        backwards: the intervals asked for end near the present, so a few entries are visited,
+        not all."""
         ts, us = self._t, self._u
         lo, hi = t0 + _EPS_S, t1 - _EPS_S
         i = len(ts)
@@ -130,12 +228,18 @@ class InputHistory:
         while i > 0 and ts[i - 1] > lo:
             i -= 1
         out = []
+        if cut is not None and not lo < cut < hi:
+            cut = None
         a, j = t0, i - 1  # j: the entry in force at a (-1: the initial input)
         for k in range(i, first + 1):
             b = ts[k] if k < first else t1
             while j + 1 < len(ts) and ts[j + 1] <= a + _EPS_S:
                 j += 1
-            out.append((a, b, self.u_initial if j < 0 else us[j]))
+            u = self.u_initial if j < 0 else us[j]
+            if cut is not None and a + _EPS_S < cut < b - _EPS_S:
+                out.append((a, cut, u))
+                a = cut
+            out.append((a, b, u))
             a = b
         return out
 
@@ -167,25 +271,12 @@ class DelayCompensator:
         n = max(1, math.ceil((b - a) / self.max_step_s - 1e-9))
         return n, (b - a) / n
 
-    def pieces(self, t0: float, t1: float, cut: float | None = None) -> list[tuple]:
-        """[(a, b, u)]: :meth:`InputHistory.pieces` of [t0, t1], also cut at ``cut`` [s] when
-        it falls inside (the prediction then passes through that instant exactly)."""
-        pieces = self.history.pieces(t0, t1)
-        if cut is None or not t0 + _EPS_S < cut < t1 - _EPS_S:
-            return pieces
-        out = []
-        for a, b, u in pieces:
-            if a + _EPS_S < cut < b - _EPS_S:
-                out += [(a, cut, u), (cut, b, u)]
-            else:
-                out.append((a, b, u))
-        return out
-
     def substeps(self, t0: float, t1: float, cut: float | None = None) -> list[tuple]:
-        """[(u, dt)]: the RK4 sub-steps over [t0, t1] (each of the :meth:`pieces` of constant
-        input split into equal sub-steps of at most ``max_step_s``)."""
+        """[(u, dt)]: the RK4 sub-steps over [t0, t1] (each of the
+        :meth:`InputHistory.pieces` of constant input, cut at ``cut``, split into equal
+        sub-steps of at most ``max_step_s``)."""
         out = []
-        for a, b, u in self.pieces(t0, t1, cut):
+        for a, b, u in self.history.pieces(t0, t1, cut):
             n, dt = self._split(a, b)
             out += [(u, dt)] * n
         return out
@@ -199,10 +290,11 @@ class DelayCompensator:
         us, dts = [], []
         inside = cut is not None and t0 - _EPS_S <= cut <= t1 + _EPS_S
         k_cut = 0 if inside else -1
-        for a, b, u in self.pieces(t0, t1, cut):
-            n, dt = self._split(a, b)
+        h = self.max_step_s
+        for a, b, u in self.history.pieces(t0, t1, cut):
+            n = max(1, math.ceil((b - a) / h - 1e-9))  # _split, inlined (called every period)
             us += [u] * n
-            dts += [dt] * n
+            dts += [(b - a) / n] * n
             if inside and b <= cut + _EPS_S:
                 k_cut = len(dts)
         k = len(dts)
@@ -215,7 +307,7 @@ class DelayCompensator:
     def propagate(self, t0: float, x0: np.ndarray, t1: float,
                   cut: float | None = None) -> np.ndarray:  # fmt: skip
         """State at ``t1`` from ``x0`` at ``t0`` under the recorded inputs (RK4, no wind; the
-        sub-steps cut at ``cut`` too, see :meth:`pieces`)."""
+        sub-steps cut at ``cut`` too, see :meth:`InputHistory.pieces`)."""
         x = np.array(x0, float)
         if t1 <= t0:
             return x

@@ -86,11 +86,65 @@ def test_input_history_pieces_are_the_switch_times_and_the_inputs_in_force():
         for _ in range(10):
             t0 = float(rng.uniform(-0.05, t + 0.05))
             t1 = t0 + float(rng.uniform(0.0, 0.08))
-            cuts = [t0, *h.switch_times(t0, t1), t1]
-            expected = [(a, b, h.input_at(a)) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
-            got = h.pieces(t0, t1)
-            assert [(a, b) for a, b, _ in got] == [(a, b) for a, b, _ in expected]
-            assert all(u is v for (_, _, u), (_, _, v) in zip(got, expected, strict=True))
+            # and an extra cut, inside, outside or on a switch time
+            cut = float(rng.choice([t0 + 0.5 * (t1 - t0), t1 + 0.01, *h.switch_times(t0, t1)]))
+            for c in (None, cut):
+                sw = h.switch_times(t0, t1)  # equal ones included: zero-length pieces
+                inside = c is not None and t0 + 1e-12 < c < t1 - 1e-12
+                inner = [c] if inside and all(abs(c - s) > 1e-12 for s in sw) else []
+                cuts = [t0, *sorted(sw + inner), t1]
+                expected = [(a, b, h.input_at(a)) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+                got = h.pieces(t0, t1, c)
+                assert [(a, b) for a, b, _ in got] == [(a, b) for a, b, _ in expected]
+                assert all(u is v for (_, _, u), (_, _, v) in zip(got, expected, strict=True))
+
+
+def test_the_ring_gives_the_sub_steps_of_the_history_bit_for_bit():
+    """The compiled prediction's sub-steps, made from the ring of recent commands
+    (delay.ring_substeps), are the Python path's (DelayCompensator.substeps, fill), to the
+    bit: random histories with late commands held back (equal effect times), cuts inside,
+    outside and on a switch, and a ring that no longer reaches back far enough."""
+    from energympc.delay import ring_substeps
+
+    rng = np.random.default_rng(RNG_SEED + 2)
+    R, S = 4, 3
+    f = ring_substeps(R, S)
+    checked = 0
+    for _ in range(40):
+        comp = DelayCompensator(P)
+        comp.reset(random_command(rng))
+        times, inputs = np.zeros(R + 1), np.zeros((R, NU))
+        ring = comp.history.track(times, inputs)
+        t = 0.0
+        for _ in range(int(rng.integers(0, 12))):
+            t += float(rng.choice([0.02, 0.02, 0.004]))
+            comp.record(t, random_command(rng), float(rng.choice([0.0, 0.002, 0.03])))
+        t0 = t + float(rng.uniform(-0.01, 0.02))
+        t1 = t0 + comp.delay_s
+        sw = comp.history.switch_times(t0, t1)
+        for cut in (t0 + 0.02, t1 + 0.01, *sw):
+            if not ring.covers(t0):
+                assert times[ring.head] > t0  # too old for the ring: the Python path
+                continue
+            U, DT, before, fits = (np.asarray(v) for v in f(times, inputs.T, [t0, t1, cut],
+                                                            comp.max_step_s))  # fmt: skip
+            assert fits.item() == 1.0
+            steps = comp.substeps(t0, t1, cut)
+            live = DT.ravel() != 0
+            assert DT.ravel()[live].tolist() == [dt for _, dt in steps if dt != 0]
+            assert np.array_equal(U.T[live], np.array([u for u, dt in steps if dt != 0]))
+            k_cut = comp.fill(t0, t1, np.zeros((12, NU)), np.zeros(12), cut)
+            if k_cut >= 0:  # the sub-steps up to the cut are the ones flagged before it
+                assert sum(dt != 0 for _, dt in steps[:k_cut]) == int(before.ravel()[live].sum())
+            checked += 1
+    assert checked > 60
+    # R commands later the ring no longer holds the input in force at the first one's time
+    comp = compensator(rng, 0.2)
+    ring = comp.history.track(np.zeros(R + 1), np.zeros((R, NU)))
+    assert ring.covers(0.2) and not ring.covers(0.2 - 0.02 * R)
+    k = kernels(comp, True)
+    _, x_hat, _ = k.predict(0.2 - 0.02 * R, random_state(rng), None, 0.2 - 0.02 * R + 0.028)
+    assert x_hat is None  # left to the general path
 
 
 @needs_cc

@@ -30,20 +30,24 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
 
-from ..delay import DelayCompensator, propagate_expr, propagate_states
+from ..delay import _EPS_S, DelayCompensator, propagate_expr, propagate_states, ring_substeps
 from ..fastcall import FastFunction
 from ..model import NP, NU, NX, NX_BASE, get_model
 from .checks import BatteryCheck, landing_voltage_expr
 from .config import SupervisorConfig
 from .shaping import landing_time_s
 
-# Sub-steps of each compiled prediction. One period (20 ms) and the input delay (28 ms) take
-# 3-4 sub-steps of <= 10 ms (one more per command switch inside the interval).
+# Sub-steps of the compiled jump check (when there is no kept state to compare with). One
+# period (20 ms) takes 2-4 sub-steps of <= 10 ms (one more per command switch inside it).
 PRE_SEGMENTS = 6
+# Commands in the ring the compiled delay prediction reads: the one in force at t and those
+# taking effect in (t, t + d], one a period (two when a command was late), and a spare.
+RING = 4
 
 
 def _unit_quaternion(x):
@@ -74,39 +78,47 @@ def plan_envelope(nx: int, n: int) -> ca.Function:
     return ca.Function("sup_envelope", [X], [ca.mmax(X[8, :]), ca.mmax(tilts)])
 
 
-@lru_cache(maxsize=2)
-def pre_function(segments: int = PRE_SEGMENTS) -> ca.Function:
-    """(x_meas, x_last, U_check (4, K), DT_check (1, K), U_delay, DT_delay, k_next, p) ->
+@lru_cache(maxsize=4)
+def pre_function(ring: int = RING, per_piece: int = 3, segments: int = PRE_SEGMENTS) -> ca.Function:
+    """(x_meas, x_last, U_check (4, K), DT_check (1, K), ring_t, ring_u, times, h, p) ->
 
     - x_pred: the state at the measurement's time from x_last (normalised; all DT_check = 0
       when x_last is that state already: the previous call's x_next);
-    - x_hat: the state a delay after it from x_meas (its quaternion normalised by the caller,
-      with numpy as :meth:`energympc.delay.DelayCompensator.propagate`: the same bits);
-    - x_next: the state of that prediction after its first k_next sub-steps (the next
-      period's measurement time; not normalised; x_meas for k_next <= 0);
-    - jump: :func:`jump_distances` of x_meas from x_pred."""
+    - x_hat: the state at times[1] = t + d from x_meas at times[0] = t under the commands of
+      the history's ring (ring_t, ring_u: :meth:`energympc.delay.InputHistory.track`), in
+      the sub-steps of :func:`energympc.delay.ring_substeps` of at most h (its quaternion
+      normalised by the caller, with numpy as :meth:`energympc.delay.DelayCompensator.propagate`:
+      the same bits);
+    - x_next: the state of that prediction at times[2] (the next period's measurement time;
+      not normalised);
+    - jump: :func:`jump_distances` of x_meas from x_pred;
+    - fits: 0 when the sub-steps of a piece did not fit (x_hat, x_next unusable)."""
     x_meas, x_last, p = ca.MX.sym("x_meas", NX), ca.MX.sym("x_last", NX), ca.MX.sym("p", NP)
     Uc, DTc = ca.MX.sym("U_check", NU, segments), ca.MX.sym("DT_check", 1, segments)
-    Ud, DTd = ca.MX.sym("U_delay", NU, segments), ca.MX.sym("DT_delay", 1, segments)
-    k_next = ca.MX.sym("k_next")
+    ring_t, ring_u = ca.MX.sym("ring_t", ring + 1), ca.MX.sym("ring_u", NU, ring)
+    times, h = ca.MX.sym("times", 3), ca.MX.sym("h")
     x_pred = _unit_quaternion(propagate_expr(x_last, Uc, DTc, p))
+    Ud, DTd, before, fits = ring_substeps(ring, per_piece)(ring_t, ring_u, times, h)
     xs = propagate_states(x_meas, Ud, DTd, p)
     x_next = xs[0]
-    for k in range(1, segments + 1):  # if_else: a later (padded) sub-step's numbers unread
-        x_next = ca.if_else(k_next == k, xs[k], x_next)
-    return ca.Function(f"sup_pre_{segments}",
-                       [x_meas, x_last, Uc, DTc, Ud, DTd, k_next, p],
-                       [x_pred, xs[-1], x_next, jump_distances(x_meas, x_pred)],
-                       ["x_meas", "x_last", "U_check", "DT_check", "U_delay", "DT_delay",
-                        "k_next", "p"], ["x_pred", "x_hat", "x_next", "jump"])  # fmt: skip
+    for k in range(1, len(xs)):  # if_else: the numbers of a later sub-step are not read
+        x_next = ca.if_else(before[k - 1], xs[k], x_next)
+    return ca.Function(f"sup_pre_{ring}_{per_piece}_{segments}",
+                       [x_meas, x_last, Uc, DTc, ring_t, ring_u, times, h, p],
+                       [x_pred, xs[-1], x_next, jump_distances(x_meas, x_pred), fits],
+                       ["x_meas", "x_last", "U_check", "DT_check", "ring_t", "ring_u", "times",
+                        "h", "p"], ["x_pred", "x_hat", "x_next", "jump", "fits"])  # fmt: skip
 
 
 @lru_cache(maxsize=8)
 def post_function(n_rc: int, n: int) -> ca.Function:
-    """(x, u_last, X (14 + n_rc, n), U (4, n), u (4), u_lo, u_hi, p, us (2), de, T_land) ->
+    """(x, u_last, X (14 + n_rc, n), U (4, n), u (4), u_lo, u_hi, p, us (2), de, horizon,
+    land (3)) ->
 
     - v: pack terminal voltages [V] of x under u_last, of the landing prediction
-      (:func:`.checks.landing_voltage_expr`) and of the n plan nodes under their inputs;
+      (:func:`.checks.landing_voltage_expr`, a landing from x started one horizon [s] from
+      now: :func:`.shaping.landing_time_s` with land = the config's land_hold_s, flare_m,
+      land_descent_mps) and of the n plan nodes under their inputs;
     - out: z_max [m], tilt_max [rad] of X (:func:`plan_envelope`); the lowest and the sum of v
       (the sum is finite when every entry is: then the lowest is the battery check's); 1 if
       every entry of X is finite (else 0); 1 if u is finite; 1 if u is outside [u_lo, u_hi].
@@ -114,15 +126,19 @@ def post_function(n_rc: int, n: int) -> ca.Function:
     x, u_last, p = ca.MX.sym("x", NX), ca.MX.sym("u_last", NU), ca.MX.sym("p", NP)
     X, U = ca.MX.sym("X", NX_BASE + n_rc, n), ca.MX.sym("U", NU, n)
     u, lo, hi = ca.MX.sym("u", NU), ca.MX.sym("u_lo", NU), ca.MX.sym("u_hi", NU)
-    us, de, T = ca.MX.sym("us", 2), ca.MX.sym("de"), ca.MX.sym("T_land")
+    us, de, horizon = ca.MX.sym("us", 2), ca.MX.sym("de"), ca.MX.sym("horizon")
+    land = ca.MX.sym("land", 3)  # the config's land_hold_s, flare_m, land_descent_mps
+    cfg = SimpleNamespace(land_hold_s=land[0], flare_m=land[1], land_descent_mps=land[2])
+    T = horizon + landing_time_s(x, cfg)
     v = ca.vertcat(get_model().voltage(x, u_last, p), landing_voltage_expr(x, p, us, de, T),
                    get_model(n_rc).voltage.map(n)(X, U, p).T)  # fmt: skip
     z_max, tilt_max = plan_envelope(NX_BASE + n_rc, n)(X)
     out = ca.vertcat(z_max, tilt_max, ca.mmin(v), ca.sum1(v), _all_finite(X), _all_finite(u),
                      ca.mmax(ca.vertcat(u < lo, u > hi)))  # fmt: skip
-    return ca.Function(f"sup_post_{n_rc}_{n}", [x, u_last, X, U, u, lo, hi, p, us, de, T],
-                       [v, out], ["x", "u_last", "X", "U", "u", "u_lo", "u_hi", "p", "us", "de",
-                                  "T_land"], ["v", "out"])  # fmt: skip
+    return ca.Function(f"sup_post_{n_rc}_{n}",
+                       [x, u_last, X, U, u, lo, hi, p, us, de, horizon, land], [v, out],
+                       ["x", "u_last", "X", "U", "u", "u_lo", "u_hi", "p", "us", "de", "horizon",
+                        "land"], ["v", "out"])  # fmt: skip
 
 
 def _all_finite(A):
@@ -130,7 +146,7 @@ def _all_finite(A):
     return ca.mmin(ca.fabs(ca.vec(A)) < ca.inf)
 
 
-@dataclass
+@dataclass(slots=True)
 class PlanNumbers:
     """What the post call says of one step of the primary: its plan's highest NED z [m],
     largest tilt [rad], whether the plan is finite, the lowest predicted loaded cell voltage [V]
@@ -154,14 +170,24 @@ class StepKernels:
                  lo: np.ndarray, hi: np.ndarray, compiled: bool | None = None):  # fmt: skip
         self.cfg, self.comp, self.battery, self.compiled = cfg, comp, battery, compiled
         self.lo_tol, self.hi_tol = lo - cfg.bound_tol, hi + cfg.bound_tol  # as PrimaryCheck
-        self.pre = fc = FastFunction(pre_function(), compiled)
+        # sub-steps of a piece of the delay prediction (it is at most d long)
+        per_piece = max(1, math.ceil(comp.delay_s / comp.max_step_s - 1e-9))
+        self.pre = fc = FastFunction(pre_function(RING, per_piece), compiled)
         fc.arg["p"][:] = comp.pv
-        # the buffers, looked up once (rows of U: sub-steps)
+        fc.arg["h"][:] = comp.max_step_s
+        # the buffers, looked up once (rows of U: sub-steps); the history keeps its last
+        # commands in the call's ring buffers itself
         a, r = fc.arg, fc.res
+        self._ring = comp.history.track(a["ring_t"], a["ring_u"].T)
         self._check = (a["U_check"].T, a["DT_check"], a["x_last"])
-        self._delay = (a["U_delay"].T, a["DT_delay"])
-        self._x_meas, self._jump, self._x_hat = a["x_meas"], r["jump"], r["x_hat"]
-        self._k_next, self._x_next = a["k_next"], r["x_next"]
+        self._x_meas, self._times = a["x_meas"], a["times"]
+        self._jump, self._x_hat, self._x_next, self._fits = (
+            r["jump"],
+            r["x_hat"],
+            r["x_next"],
+            r["fits"],
+        )
+        self._check_filled = False  # DT_check holds sub-steps (else zeros)
         self._post: dict[tuple[int, int], tuple] = {}
 
     def post(self, n_rc: int, n: int) -> FastFunction:
@@ -178,7 +204,9 @@ class StepKernels:
             a["de"][:] = b.d_eff_hover
             a["u_lo"][:] = self.lo_tol
             a["u_hi"][:] = self.hi_tol
-            bufs = (fc, a["X"].T, a["U"].T, a["x"], a["u_last"], a["T_land"], a["u"], r["v"],
+            cfg = self.cfg
+            a["land"][:] = (cfg.land_hold_s, cfg.flare_m, cfg.land_descent_mps)
+            bufs = (fc, a["X"].T, a["U"].T, a["x"], a["u_last"], a["horizon"], a["u"], r["v"],
                     r["out"])  # fmt: skip
             self._post[(n_rc, n)] = bufs
         return bufs
@@ -191,35 +219,37 @@ class StepKernels:
         or None), ``t_hat`` the time of the delay prediction (None: none), cut at ``t_next``
         (the next period's measurement time). Returns (jump distances (dp [m], dv [m/s],
         da [rad]) or None, x_hat or None, x_next: the state the delay prediction passes at
-        ``t_next``, or None): None where this call could not do it (more sub-steps than it
-        holds, ``t_next`` outside [t, t_hat]), or was not asked."""
+        ``t_next``, or None): None where this call could not do it (the ring of recent
+        commands does not reach back to t, more sub-steps than it holds, ``t_next`` outside
+        (t, t_hat]), or was not asked."""
         comp = self.comp
         check = delay = False
-        k_next = -1
         if start is not None:
             U, DT, x_last = self._check
             if start[2] is not None:  # predicted by the last call: nothing to integrate
-                DT[:] = 0.0
+                if self._check_filled:
+                    DT[:] = 0.0
+                    self._check_filled = False
                 x_last[:] = start[2]
                 check = True
             elif comp.fill(start[0], t, U, DT) is not None:
                 x_last[:] = start[1]
-                check = True
-        if t_hat is not None and t_hat > t:
-            k = comp.fill(t, t_hat, *self._delay, cut=t_next)
-            if k is not None:
-                delay, k_next = True, k
+                check = self._check_filled = True
+        nxt = False
+        if t_hat is not None and t_hat > t and self._ring.covers(t):
+            delay = True
+            nxt = t_next is not None and t + _EPS_S < t_next <= t_hat + _EPS_S
+            self._times[:] = (t, t_hat, t_next if nxt else t_hat)
         if not (check or delay):
             return None, None, None
         self._x_meas[:] = x_meas
-        self._k_next[0] = k_next
         self.pre.call()
         x_hat = x_next = None
-        if delay:
+        if delay and self._fits[0] == 1.0:
             x_hat = self._x_hat.copy()
             q = x_hat[9:13]
             q /= math.sqrt(q.dot(q))  # np.linalg.norm(q), bit for bit, without its overhead
-            if k_next > 0:
+            if nxt:
                 x_next = self._x_next.copy()
         return (self._jump.tolist() if check else None), x_hat, x_next
 
@@ -259,7 +289,7 @@ class StepKernels:
         horizon = float(pt[-1] - pt[0]) if pt is not None and len(pt) > 1 else 0.0
         xb[:] = x
         ub[:] = u_last
-        T[0] = horizon + landing_time_s(x, self.cfg)
+        T[0] = horizon
         fc.call()
         z_max, tilt_max, v_min, v_sum, x_finite, u_finite, u_outside = out.tolist()
         if not math.isfinite(v_sum):  # as BatteryCheck.cell_voltage_v: non-finite plan

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 
 from .. import quaternion as quat
@@ -56,11 +57,15 @@ class Clamped(Reference):
 def landing_phases(height_m: float, cfg: SupervisorConfig) -> tuple[float, float, float]:
     """(flare height [m], descent time [s], flare time [s]) of a landing from ``height_m``
     above the ground: descend at ``land_descent_mps`` to the flare height, then at a quarter of
-    that speed (each phase at least 0.1 s)."""
-    z = abs(float(height_m))
-    flare = min(cfg.flare_m, z)
-    t_desc = max((z - flare) / cfg.land_descent_mps, 0.1)
-    t_flare = max(flare / (0.25 * cfg.land_descent_mps), 0.1)
+    that speed (each phase at least 0.1 s). A CasADi ``height_m`` (and ``cfg`` numbers) gives
+    the same expressions (supervisor.kernels)."""
+    if isinstance(height_m, ca.SX | ca.MX):
+        z, fmin, fmax = ca.fabs(height_m), ca.fmin, ca.fmax
+    else:
+        z, fmin, fmax = abs(float(height_m)), min, max
+    flare = fmin(cfg.flare_m, z)
+    t_desc = fmax((z - flare) / cfg.land_descent_mps, 0.1)
+    t_flare = fmax(flare / (0.25 * cfg.land_descent_mps), 0.1)
     return flare, t_desc, t_flare
 
 
@@ -99,13 +104,14 @@ class ReferenceShaper:
         # (t, the clamped reference of t, its states at t): the period's reference is evaluated
         # once, by safe(); integrate() reads it from here
         self._now: tuple | None = None
+        self._clamped: Clamped | None = None
 
     def safe(self, t: float, reference: Reference) -> Reference:
         """The landing when one runs, else ``reference`` clamped above ``min_altitude_m`` (the
         NMPC looks a horizon ahead: the whole reference is clamped, a note when it bites now)."""
         if self.landing is not None:
             return self.landing
-        rows = reference.states(np.atleast_1d(t))
+        rows = reference.states(np.array((t,)))
         z_ref = float(rows[0, 8])
         below = z_ref > -self.cfg.min_altitude_m
         if below and not self.clamped:
@@ -113,13 +119,16 @@ class ReferenceShaper:
                 {"t_s": t, "event": "reference_below_ground_clamped", "z_ref_m": z_ref}
             )
         self.clamped = below
-        clamped = Clamped(reference, -self.cfg.min_altitude_m)
+        clamped, z_limit = self._clamped, -self.cfg.min_altitude_m
+        if clamped is None or clamped.inner is not reference or clamped.z_limit != z_limit:
+            clamped = self._clamped = Clamped(reference, z_limit)  # one per reference
         self._now = (t, clamped, rows)
         return clamped
 
     def for_primary(self, ref: Reference) -> Reference:
         """``ref`` shifted by the integrator's offset (``ref`` itself while it is zero)."""
-        return Shifted(ref, self.offset.copy()) if self.offset.any() else ref
+        # (tolist: a third of the time of offset.any() on 3 entries)
+        return Shifted(ref, self.offset.copy()) if self.offset.tolist() != [0.0] * 3 else ref
 
     def start_landing(self, t: float, x: np.ndarray, note: dict) -> Reference:
         """Switch to hold-and-land from ``x`` at ``t`` (the integrator reset); returns it."""
@@ -147,12 +156,17 @@ class ReferenceShaper:
                 r = ref.clamp(now[2].copy())[0]
         else:
             r = ref.states(np.atleast_1d(t))[0]
-        e = r[6:9] - x[6:9]
+        # in Python floats: a numpy call on a 3-vector costs more than its arithmetic
+        rv0, rv1, rv2, _, _, _, rp0, rp1, rp2 = r[:9].tolist()
+        v0, v1, v2, _, _, _, p0, p1, p2 = x[:9].tolist()
+        e0, e1, e2 = rp0 - p0, rp1 - p1, rp2 - p2
         if (
-            math.sqrt(e.dot(e)) < cfg.integral_zone_m
-            and math.sqrt(x[0:3].dot(x[0:3])) < 0.5
-            and math.sqrt(r[0:3].dot(r[0:3])) < 0.05
+            math.hypot(e0, e1, e2) < cfg.integral_zone_m
+            and math.hypot(v0, v1, v2) < 0.5
+            and math.hypot(rv0, rv1, rv2) < 0.05
         ):
-            step = cfg.integral_gain_per_s * e * cfg.control_period_s
-            lim = cfg.integral_max_m  # np.clip(offset + step, -lim, lim), a third of its time
-            self.offset = np.minimum(np.maximum(self.offset + step, -lim), lim)
+            k, lim, T = cfg.integral_gain_per_s, cfg.integral_max_m, cfg.control_period_s
+            o0, o1, o2 = self.offset.tolist()
+            self.offset = np.array((min(max(o0 + k * e0 * T, -lim), lim),
+                                    min(max(o1 + k * e1 * T, -lim), lim),
+                                    min(max(o2 + k * e2 * T, -lim), lim)))  # fmt: skip
