@@ -65,7 +65,8 @@ class SetPoint(Reference):
             row[6:9] = np.asarray(self.position_m, dtype=float)
             row[9:13] = _upright_quat(self.yaw_rad)[0]
             self._row = (key, row)
-        return np.repeat(self._row[1][None, :], np.size(t), axis=0)
+        n = t.size if isinstance(t, np.ndarray) else np.size(t)
+        return self._row[1][None, :].repeat(n, axis=0)
 
 
 class TimeSeries(Reference):

@@ -207,7 +207,7 @@ class PlanCheck:
         if self.prev is None:
             return False
         pt, px = np.asarray(pt, float), np.asarray(px, float)
-        t0, x0 = self.prev
+        t0, x0 = (np.asarray(a, float) for a in self.prev)
         lo, hi = max(pt[0], t0[0]), min(pt[-1], t0[-1])
         if hi <= lo:
             return False
@@ -218,11 +218,12 @@ class PlanCheck:
 
     def remember(self, info: dict, finite: bool | None = None) -> None:
         """Keep this period's plan (when finite: ``finite``, tested here when None) for the next
-        comparison."""
-        if "predicted_x" in info and info.get("predicted_t") is not None:
-            px = np.asarray(info["predicted_x"], float)
-            if np.isfinite(px).all() if finite is None else finite:
-                self.prev = (np.asarray(info["predicted_t"], float), px)
+        comparison (as arrays when one is made: the NMPC plans every period, the comparison
+        runs only while it re-arms)."""
+        px, pt = info.get("predicted_x"), info.get("predicted_t")
+        if px is not None and pt is not None:
+            if np.isfinite(np.asarray(px, float)).all() if finite is None else finite:
+                self.prev = (pt, px)
 
 
 # --------------------------------------------------------------------------------------------

@@ -25,7 +25,7 @@ from .modes import ModeMachine
 from .shaping import ReferenceShaper, landing_time_s
 
 
-@dataclass
+@dataclass(slots=True)
 class _Primary:
     """One period's step of the primary controller: its command and info, faults, time on the
     deadline clock (+ injected latency) [ms], its own wall time [s] (not the supervisor's
@@ -159,11 +159,11 @@ class Supervisor:
             p = _Primary()
         faults = est_faults + p.faults
 
-        u_last = self.comp.history.last.copy()
+        u_last = self.comp.history.last  # copied by whatever keeps it (a mode switch)
         entered = self.modes.update(t, faults, lambda: self.plans.consistent(p.info),
                                     self.shaper.touched_down(t, x), u_last)  # fmt: skip
         if FALLBACK in entered:
-            self._hand_over(t, x, ref, u_last)
+            self._hand_over(t, x, ref, u_last.copy())
 
         u, status, info_f, fallback_s = self._command(t, x, ref, p.u, faults)
         step_ms = (self.clock() - wall0) * 1e3 + p.injected_ms
@@ -241,9 +241,10 @@ class Supervisor:
             soc_pred = self.battery.soc_pct(x, info)
             if soc_pred < cfg.battery_reserve_pct:
                 started = self._start_landing(t, x, soc_pred)
-        if self.shaper.landing is None and math.isfinite(self.v_min_cell_v):
+        v_min = self.battery.v_min_cell_v
+        if self.shaper.landing is None and math.isfinite(v_min):
             v_pred = plan.v_cell_min_v if plan is not None else self.predicted_cell_voltage(x, info)
-            if v_pred < self.v_min_cell_v:
+            if v_pred < v_min:
                 started = self._start_landing(t, x, float(x[ISOC]), "v_min_cell", v_pred)
         return started
 
