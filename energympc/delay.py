@@ -134,7 +134,8 @@ class Ring:
     where they are (supervisor.kernels: nothing copied per period): effect times [s] in
     ``times[:R]``, inputs in the rows of ``inputs`` (R, NU), the oldest slot's index in
     ``times[R]``. The oldest command is in force until the next one; slots from before any
-    command hold the initial input from -1e9 s (:func:`ring_substeps` reads it)."""
+    command hold the initial input from -1e9 s (:func:`ring_substeps` reads it). Filled by
+    :meth:`InputHistory.track`, updated by :meth:`InputHistory.add`."""
 
     def __init__(self, times: np.ndarray, inputs: np.ndarray):
         if times.shape != (len(inputs) + 1,) or inputs.shape[1:] != (NU,):
@@ -153,14 +154,6 @@ class Ring:
             self.inputs[pad:] = us
         self.head = 0
         self.times[n] = 0.0
-
-    def add(self, t_effect_s: float, u: np.ndarray) -> None:
-        """The newest command replaces the oldest."""
-        h = self.head
-        self.times[h] = t_effect_s
-        self.inputs[h] = u
-        self.head = h = (h + 1) % len(self.inputs)
-        self.times[-1] = h
 
     def covers(self, t: float) -> bool:
         """The ring holds the input in force at ``t`` [s] and every later one."""
@@ -194,8 +187,12 @@ class InputHistory:
         while len(self._t) > 2 and self._t[1] < t_effect_s - self.keep_s:
             self.u_initial = self._u.popleft()
             self._t.popleft()
-        for ring in self._rings:
-            ring.add(t_effect_s, u)
+        for ring in self._rings:  # the newest command replaces the oldest slot
+            h = ring.head
+            ring.times[h] = t_effect_s
+            ring.inputs[h] = u
+            ring.head = h = (h + 1) % len(ring.inputs)
+            ring.times[-1] = h
 
     def track(self, times: np.ndarray, inputs: np.ndarray) -> Ring:
         """Also keep the last R = len(inputs) commands in ``times`` and ``inputs`` as a

@@ -49,6 +49,10 @@ class SupervisorConfig:
     # arming; without it the cold first solve (tens of SQP iterations) misses the deadline.
     preflight_init: bool = True
     delay_s: float | None = None  # default: the identified input delay of the parameters
+    # Longest RK4 sub-step of the delay prediction and the jump check [s]. Their pieces of
+    # constant input are cut at every command switch and at the next period (8-12 ms each);
+    # one step a piece is within 4e-9 m/s and 3e-10 m of 1 ms steps on random flying states.
+    delay_max_step_s: float = 0.02
     # one-period consistency of the estimate with the model (a jump = broken estimate)
     jump_position_m: float = 0.05
     jump_velocity_mps: float = 1.0

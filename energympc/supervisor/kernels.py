@@ -16,13 +16,16 @@ through :class:`energympc.fastcall.FastFunction` (ctypes on preallocated buffers
   check), and the loaded pack voltages of the battery check (present state under the last
   command, end of a landing started one horizon from now, every node of the plan).
 
-Two calls, not one: the plan is the primary's answer to x_hat. The inputs of a prediction are
-padded to a fixed number of sub-steps (dt = 0 pads, as in :mod:`energympc.delay`); an interval
-that needs more, a plan of another shape or a non-finite estimate take the general path of the
-checks (same numbers, slower). Compiled without FMA contraction
-(:data:`energympc.fastcall.FLAGS`), the calls give the CasADi virtual machine's numbers bit for
-bit: the supervised flights (benchmark case, low SOC landings, injected faults) are the same as
-with the per-part CasADi calls.
+Two calls, not one: the plan is the primary's answer to x_hat. The delay prediction reads the
+last commands from a ring the input history keeps in the call's own buffers
+(:class:`energympc.delay.Ring`) and makes its sub-steps itself
+(:func:`energympc.delay.ring_substeps`, padded with dt = 0): nothing is copied per period but
+the measurement and three times. A ring that does not reach back to t, an interval that needs
+more sub-steps, a plan of another shape or a non-finite estimate take the general path of the
+checks (same numbers, slower). The config's numbers are read when the calls are built.
+Compiled without FMA contraction (:data:`energympc.fastcall.FLAGS`), the calls give the CasADi
+virtual machine's numbers bit for bit: the supervised flights (benchmark case, low SOC
+landings, injected faults) are the same as with the per-part CasADi calls.
 """
 
 from __future__ import annotations
@@ -189,12 +192,16 @@ class StepKernels:
         )
         self._check_filled = False  # DT_check holds sub-steps (else zeros)
         self._post: dict[tuple[int, int], tuple] = {}
+        self._post_last: tuple = (-1, -1, None)
 
     def post(self, n_rc: int, n: int) -> FastFunction:
         """The post call for plans of ``n`` nodes of ``14 + n_rc`` states (built once)."""
         return self._post_buffers(n_rc, n)[0]
 
     def _post_buffers(self, n_rc: int, n: int) -> tuple:
+        last = self._post_last  # the plans of a run have one shape: skip the dict
+        if last[0] == n_rc and last[1] == n:
+            return last[2]
         bufs = self._post.get((n_rc, n))
         if bufs is None:
             fc = FastFunction(post_function(n_rc, n), self.compiled)
@@ -209,6 +216,7 @@ class StepKernels:
             bufs = (fc, a["X"].T, a["U"].T, a["x"], a["u_last"], a["horizon"], a["u"], r["v"],
                     r["out"])  # fmt: skip
             self._post[(n_rc, n)] = bufs
+        self._post_last = (n_rc, n, bufs)
         return bufs
 
     def predict(self, t: float, x_meas: np.ndarray, start: tuple | None, t_hat: float | None,

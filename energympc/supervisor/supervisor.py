@@ -25,6 +25,12 @@ from .modes import ModeMachine
 from .shaping import ReferenceShaper, landing_time_s
 
 
+def _finite(a: np.ndarray) -> bool:
+    """Every entry of the 1-D ``a`` is finite (np.isfinite(a).all() in a sixth of its time on
+    the few entries of a state or a command)."""
+    return all(map(math.isfinite, a.tolist()))
+
+
 @dataclass(slots=True)
 class _Primary:
     """One period's step of the primary controller: its command and info, faults, time on the
@@ -74,7 +80,7 @@ class Supervisor:
         self.z_max_m = c.z_max_m
         self.pv = _param_vector(params)
         self.u_trim = np.clip(hover_trim(self.pv), self.lo, self.hi)
-        self.comp = DelayCompensator(params, cfg.delay_s)
+        self.comp = DelayCompensator(params, cfg.delay_s, cfg.delay_max_step_s)
         self.name = f"supervised {getattr(primary, 'name', 'nmpc')}"
         if cfg.clock not in CLOCKS:
             raise ValueError(f"SupervisorConfig.clock: expected one of {sorted(CLOCKS)}")
@@ -197,7 +203,7 @@ class Supervisor:
         delay prediction in one compiled call (the delay prediction is cut at the next period's
         time T later: the next jump check compares with the state there)."""
         x_meas = np.asarray(x_meas, float)
-        if x_meas.shape != (NX,) or not np.isfinite(x_meas).all():
+        if x_meas.shape != (NX,) or not _finite(x_meas):
             return (*self.estimate.check(t, x_meas), None, None)
         t_next = t + self.cfg.control_period_s
         t_hat = t + self.comp.delay_s if self.cfg.delay_compensation else None
@@ -296,7 +302,7 @@ class Supervisor:
             if str(info_f.get("status", "ok")) != "ok":
                 status += f";fallback_status:{info_f['status']}"
         u = self.modes.blend(t, u)
-        if u.shape != self.lo.shape or not np.isfinite(u).all():
+        if u.shape != self.lo.shape or not _finite(u):
             u = self.comp.history.last.copy()
             status += ";held_last_command"
             if not np.isfinite(u).all():
