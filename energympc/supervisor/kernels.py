@@ -46,7 +46,8 @@ from .config import SupervisorConfig
 from .shaping import landing_time_s
 
 # Sub-steps of the compiled jump check (when there is no kept state to compare with). One
-# period (20 ms) takes 2-4 sub-steps of <= 10 ms (one more per command switch inside it).
+# period takes a sub-step a piece between command switches (more when a piece is longer than
+# the compensator's max_step_s).
 PRE_SEGMENTS = 6
 # Commands in the ring the compiled delay prediction reads: the one in force at t and those
 # taking effect in (t, t + d], one a period (two when a command was late), and a spare.
@@ -184,12 +185,8 @@ class StepKernels:
         self._ring = comp.history.track(a["ring_t"], a["ring_u"].T)
         self._check = (a["U_check"].T, a["DT_check"], a["x_last"])
         self._x_meas, self._times = a["x_meas"], a["times"]
-        self._jump, self._x_hat, self._x_next, self._fits = (
-            r["jump"],
-            r["x_hat"],
-            r["x_next"],
-            r["fits"],
-        )
+        self._jump, self._x_hat = r["jump"], r["x_hat"]
+        self._x_next, self._fits = r["x_next"], r["fits"]
         self._check_filled = False  # DT_check holds sub-steps (else zeros)
         self._post: dict[tuple[int, int], tuple] = {}
         self._post_last: tuple = (-1, -1, None)
