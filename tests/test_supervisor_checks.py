@@ -173,9 +173,9 @@ def test_cell_voltage_prediction_falls_with_soc_load_and_horizon(battery):
 
 
 def test_landing_voltage_prediction_converges_at_every_soc_and_landing_length(battery):
-    """The landing prediction (2 RK4 steps, the commands re-trimmed at every stage) against
-    the same ODE in 64 steps: within 10 mV of the pack over landings of 2 to 40 s, down to
-    SOC 3 % and with charged RC branches (trimming once a step was 0.5 V off there)."""
+    """The landing prediction (RK4 steps of <= 20 s, the commands re-trimmed at every stage)
+    against the same ODE in 128 steps: within 10 mV of the pack over landings of 2 to 160 s,
+    down to SOC 3 % and with charged RC branches (trimming once a step was 0.5 V off there)."""
     import casadi as ca
 
     from energympc.model import NP, rk4
@@ -185,7 +185,7 @@ def test_landing_voltage_prediction_converges_at_every_soc_and_landing_length(ba
     rates, trimmed = _landing_parts()
     x, p, T = ca.SX.sym("x", NX), ca.SX.sym("p", NP), ca.SX.sym("T")
     us, de = u_trim[:2], b.d_eff_hover
-    fine = rk4(lambda xs, _u, ps, _w: rates(xs, ps, us, de), x, None, p, None, T, 64)
+    fine = rk4(lambda xs, _u, ps, _w: rates(xs, ps, us, de), x, None, p, None, T, 128)
     fine = ca.Function("landing_fine", [x, p, T], [trimmed(fine, p, de)])
     f = landing_voltage_function()
     worst = 0.0
@@ -194,7 +194,7 @@ def test_landing_voltage_prediction_converges_at_every_soc_and_landing_length(ba
             xs = state(p=(0.0, 0.0, -3.0), soc=soc)
             xs[14:] = v_rc / (NX - 14)
             v0 = float(trimmed(xs, pv, de))  # hovering now
-            for t_land in (2.0, 8.0, 20.0, 40.0):
+            for t_land in (2.0, 8.0, 20.0, 40.0, 41.0, 80.0, 160.0):
                 v = float(f(xs, pv, us, de, t_land))
                 worst = max(worst, abs(v - float(fine(xs, pv, t_land))))
                 if v_rc == 0.0:  # from rest: the RC branches charge, the SOC falls

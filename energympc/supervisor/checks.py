@@ -237,8 +237,10 @@ def _voltage_map(n_rc: int, n: int) -> ca.Function:
     return compile_functions([f], f.name())[f.name()]
 
 
-# RK4 steps of the landing prediction (see landing_voltage_expr)
-LANDING_STEPS = 2
+# The landing prediction's RK4 steps are at most this long [s] (2 of them up to 40 s, 4 up to
+# 80 s, 8 up to 160 s and beyond; see landing_voltage_expr)
+LANDING_STEP_S = 20.0
+LANDING_MAX_STEPS = 8
 
 
 @lru_cache(maxsize=1)
@@ -257,25 +259,42 @@ def _landing_parts() -> tuple[ca.Function, ca.Function]:
             ca.Function("sup_landing_trimmed", [xl, p, de], [v]))  # fmt: skip
 
 
+@lru_cache(maxsize=1)
+def _landing_step() -> ca.Function:
+    """(active, xl, p, us, de, h) -> xl after one RK4 step (:func:`energympc.model.rk4`) of
+    length h [s] of the landing's rates (:func:`_landing_parts`) when active, else xl."""
+    xl, p = ca.SX.sym("xl", NX), ca.SX.sym("p", NP)
+    us, de, h = ca.SX.sym("us", 2), ca.SX.sym("de"), ca.SX.sym("h")
+    rates, _ = _landing_parts()
+    step = rk4(lambda xs, _u, ps, _w: rates(xs, ps, us, de), xl, None, p, None, h)
+    args = [xl, p, us, de, h]
+    return ca.Function.conditional("sup_landing_substep",
+                                   [ca.Function("sup_landing_hold", args, [xl])],
+                                   ca.Function("sup_landing_step", args, [step]))  # fmt: skip
+
+
 def landing_voltage_expr(x, p, us, de, T):
-    """Pack terminal voltage [V] after hovering for T from the battery state of x: the
-    model's RK4 (:func:`energympc.model.rk4`, :data:`LANDING_STEPS` steps) of the pack's rates,
+    """Pack terminal voltage [V] after hovering for T [s] from the battery state of x: RK4 of
+    the pack's rates in 2, 4 or 8 equal steps (of at most :data:`LANDING_STEP_S` up to 160 s),
     the commands re-trimmed to the pack voltage at every stage (the exact inverse of the
     voltage-dependent propulsion): hovering held still is an ODE of the pack state alone.
-    Within 6 mV of a 64-step solution over landings up to 40 s at any SOC (re-trimming once a
-    step instead made the prediction first order: up to 0.5 V high at a low SOC).
-    SX arguments inline the stages; MX ones call them (small compiled code, supervisor.kernels)."""
-    rates, trimmed = _landing_parts()
-    xl = rk4(lambda xs, _u, ps, _w: rates(xs, ps, us, de), x, None, p, None, T, LANDING_STEPS)
-    return trimmed(xl, p, de)
+    Within 6 mV of a 256-step solution over landings of up to 160 s at any SOC (re-trimming
+    once a step instead made the prediction first order: up to 0.5 V high at a low SOC). Each
+    step calls one compiled step (small code; the unused ones are skipped)."""
+    n = 2 + 2 * (T > 2 * LANDING_STEP_S) + 4 * (T > 4 * LANDING_STEP_S)
+    step, h = _landing_step(), T / n
+    xl = x
+    for k in range(LANDING_MAX_STEPS):
+        xl = step(k < n, xl, p, us, de, h)
+    return _landing_parts()[1](xl, p, de)
 
 
 @lru_cache(maxsize=1)
 def landing_voltage_function() -> ca.Function:
     """(x, p, servo commands (2), hover effective throttle, T [s]) -> pack terminal voltage [V]
     after hovering for T from the battery state of x (:func:`landing_voltage_expr`)."""
-    x, p = ca.SX.sym("x", NX), ca.SX.sym("p", NP)
-    us, de, T = ca.SX.sym("us", 2), ca.SX.sym("de"), ca.SX.sym("T")
+    x, p = ca.MX.sym("x", NX), ca.MX.sym("p", NP)
+    us, de, T = ca.MX.sym("us", 2), ca.MX.sym("de"), ca.MX.sym("T")
     return ca.Function("sup_landing_voltage", [x, p, us, de, T],
                        [landing_voltage_expr(x, p, us, de, T)])  # fmt: skip
 
