@@ -70,7 +70,7 @@ def propagate_expr(x, U, DT, p):
 def ring_substeps(ring: int, per_piece: int) -> ca.Function:
     """(ring_t (R + 1), ring_u (NU, R), times (t0, t1, cut) [s], h [s]) -> (U (NU, K),
     DT (1, K), before_cut (1, K), fits): :meth:`DelayCompensator.substeps` of [t0, t1] cut
-    at ``cut`` (as :meth:`DelayCompensator.fill`), from the commands of an
+    at ``cut``, from the commands of an
     :meth:`InputHistory.track` ring of R slots that covers t0; K = 2 R ``per_piece`` slots,
     the unused ones dt = 0 (skipped by :func:`propagate_states`). before_cut: 1 for the
     sub-steps that end at or before ``cut``; fits: 0 when a piece needs more than
@@ -278,28 +278,20 @@ class DelayCompensator:
             out += [(u, dt)] * n
         return out
 
-    def fill(self, t0: float, t1: float, U: np.ndarray, DT: np.ndarray,
-             cut: float | None = None) -> int | None:  # fmt: skip
-        """:meth:`substeps` of [t0, t1] (cut at ``cut``) written into the rows of ``U`` (K, NU)
-        and ``DT`` (K,), as :func:`fill_segments` does. Returns the number of sub-steps over
-        [t0, ``cut``] (-1: no ``cut`` in [t0, t1]), or None (buffers unusable) when they need
-        more than K."""
+    def fill(self, t0: float, t1: float, U: np.ndarray, DT: np.ndarray) -> bool:
+        """:meth:`substeps` of [t0, t1] written into the rows of ``U`` (K, NU) and ``DT`` (K,),
+        as :func:`fill_segments` does; False (buffers unusable) when they need more than K."""
         us, dts = [], []
-        inside = cut is not None and t0 - _EPS_S <= cut <= t1 + _EPS_S
-        k_cut = 0 if inside else -1
-        h = self.max_step_s
-        for a, b, u in self.history.pieces(t0, t1, cut):
-            n = max(1, math.ceil((b - a) / h - 1e-9))  # _split, inlined (called every period)
+        for a, b, u in self.history.pieces(t0, t1):
+            n, dt = self._split(a, b)
             us += [u] * n
-            dts += [(b - a) / n] * n
-            if inside and b <= cut + _EPS_S:
-                k_cut = len(dts)
+            dts += [dt] * n
         k = len(dts)
         if k > len(DT):
-            return None
+            return False
         U[:k] = us  # two writes in all (each numpy call costs ~1 us, whatever its size)
         DT[:] = dts + [0.0] * (len(DT) - k)
-        return k_cut
+        return True
 
     def propagate(self, t0: float, x0: np.ndarray, t1: float,
                   cut: float | None = None) -> np.ndarray:  # fmt: skip

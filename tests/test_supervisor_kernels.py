@@ -133,8 +133,9 @@ def test_the_ring_gives_the_sub_steps_of_the_history_bit_for_bit():
             live = DT.ravel() != 0
             assert DT.ravel()[live].tolist() == [dt for _, dt in steps if dt != 0]
             assert np.array_equal(U.T[live], np.array([u for u, dt in steps if dt != 0]))
-            k_cut = comp.fill(t0, t1, np.zeros((12, NU)), np.zeros(12), cut)
-            if k_cut >= 0:  # the sub-steps up to the cut are the ones flagged before it
+            if t0 - 1e-12 <= cut <= t1 + 1e-12:  # the sub-steps of the pieces up to the cut
+                k_cut = sum(comp._split(a, b)[0] for a, b, _ in
+                            comp.history.pieces(t0, t1, cut) if b <= cut + 1e-12)  # fmt: skip
                 assert sum(dt != 0 for _, dt in steps[:k_cut]) == int(before.ravel()[live].sum())
             checked += 1
     assert checked > 60

@@ -237,7 +237,7 @@ class StepKernels:
                     self._check_filled = False
                 x_last[:] = start[2]
                 check = True
-            elif comp.fill(start[0], t, U, DT) is not None:
+            elif comp.fill(start[0], t, U, DT):
                 x_last[:] = start[1]
                 check = self._check_filled = True
         nxt = False
