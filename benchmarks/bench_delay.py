@@ -22,8 +22,8 @@ import numpy as np
 
 
 def _run(nmpc, params, constraints, man, duration, delay_s, compensate, seed):
-    from energympc.delay import DelayCompensated
-    from energympc.nmpc import closed_loop_cost
+    from energympc.control.delay import DelayCompensated
+    from energympc.control.nmpc import closed_loop_cost
     from energympc.simulation import simulate
 
     ctrl = nmpc
@@ -65,9 +65,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
-    from energympc.controllers import build_nmpc
-    from energympc.manoeuvres import get_manoeuvre
-    from energympc.parameters import load_constraints, load_params
+    from energympc.simulation.manoeuvres import get_manoeuvre
+    from energympc.supervisor.build import build_nmpc
+    from energympc.vehicle.parameters import load_constraints, load_params
 
     params, constraints = load_params(), load_constraints()
     nmpc = build_nmpc(params, constraints)

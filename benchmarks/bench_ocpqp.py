@@ -28,11 +28,11 @@ import time
 
 import numpy as np
 
-from energympc.benchmark import benchmark_case
-from energympc.model import NU, NX, STATE_NAMES  # noqa: E402
-from energympc.nmpc import NMPCController
+from energympc.bench.case import benchmark_case
+from energympc.control.nmpc import NMPCController
 from energympc.ocp import BIG, NMPCConfig, soft_constraint_bounds
 from energympc.solvers import ocpqp
+from energympc.vehicle.model import NU, NX, STATE_NAMES  # noqa: E402
 
 IZ, ISOC = STATE_NAMES.index("pd_m"), STATE_NAMES.index("soc_pct")  # riccati.c's IZ, ISOC
 

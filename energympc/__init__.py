@@ -2,7 +2,7 @@
 
 Units are SI throughout, the world frame is NED, quaternions are ``[qw, qx, qy, qz]`` and rotate
 body vectors into the world frame. The model of the vehicle is defined once, symbolically, in
-:mod:`energympc.model`; the OCP, the simulator and the tests all use that definition.
+:mod:`energympc.vehicle.model`; the OCP, the simulator and the tests all use that definition.
 
 The public API covers the three jobs of the toolkit (see ``docs/guide.md``)::
 
@@ -26,43 +26,43 @@ __version__ = "0.1.0"
 #: public name -> "module:attribute" (module relative to this package)
 _EXPORTS = {
     # parameters and constraints (load = validate: bad files raise InputError)
-    "load_params": "parameters:load_params",
-    "load_constraints": "parameters:load_constraints",
-    "Params": "parameters:Params",
-    "Constraints": "parameters:Constraints",
+    "load_params": "vehicle.parameters:load_params",
+    "load_constraints": "vehicle.parameters:load_constraints",
+    "Params": "vehicle.parameters:Params",
+    "Constraints": "vehicle.parameters:Constraints",
     "InputError": "errors:InputError",
     # the battery (Thevenin pack: SOC and RC voltages)
     "BatteryParams": "battery:BatteryParams",
     "simulate_current_profile": "battery:simulate_current_profile",
     "ocv_cell_v": "battery:ocv_cell_v",
-    "aged_params": "battery.ageing:aged_params",
+    "aged_params": "vehicle.ageing:aged_params",
     # the model (one symbolic definition, CasADi functions)
-    "get_model": "model:get_model",
-    "param_vector": "model:param_vector",
-    "hover_trim": "model:hover_trim",
-    "STATE_NAMES": "model:STATE_NAMES",
-    "INPUT_NAMES": "model:INPUT_NAMES",
+    "get_model": "vehicle.model:get_model",
+    "param_vector": "vehicle.model:param_vector",
+    "hover_trim": "vehicle.model:hover_trim",
+    "STATE_NAMES": "vehicle.model:STATE_NAMES",
+    "INPUT_NAMES": "vehicle.model:INPUT_NAMES",
     # controllers
-    "NMPCController": "nmpc:NMPCController",
+    "NMPCController": "control.nmpc:NMPCController",
     "NMPCConfig": "ocp:NMPCConfig",
-    "CascadedPID": "pid:CascadedPID",
-    "build_nmpc": "controllers:build_nmpc",
-    "build_supervised": "controllers:build_supervised",
+    "CascadedPID": "control.pid:CascadedPID",
+    "build_nmpc": "supervisor.build:build_nmpc",
+    "build_supervised": "supervisor.build:build_supervised",
     "Supervisor": "supervisor:Supervisor",
     "SupervisorConfig": "supervisor:SupervisorConfig",
-    "normalised_tuning": "tuning:normalised_tuning",
+    "normalised_tuning": "control.tuning:normalised_tuning",
     # references, manoeuvres, the simulator
-    "get_manoeuvre": "manoeuvres:get_manoeuvre",
-    "load_manoeuvres": "manoeuvres:load_manoeuvres",
-    "SetPoint": "reference:SetPoint",
-    "TimeSeries": "reference:TimeSeries",
-    "Trajectory": "reference:Trajectory",
-    "read_reference_csv": "reference:read_reference_csv",
+    "get_manoeuvre": "simulation.manoeuvres:get_manoeuvre",
+    "load_manoeuvres": "simulation.manoeuvres:load_manoeuvres",
+    "SetPoint": "control.reference:SetPoint",
+    "TimeSeries": "control.reference:TimeSeries",
+    "Trajectory": "control.reference:Trajectory",
+    "read_reference_csv": "control.reference:read_reference_csv",
     "simulate": "simulation:simulate",
     "initial_state": "simulation:initial_state",
     "Wind": "simulation:Wind",
     "SimResult": "simulation:SimResult",
-    "Mismatch": "mismatch:Mismatch",
+    "Mismatch": "vehicle.mismatch:Mismatch",
     # studies: the Pareto front, the convex lower bound
     "pareto_study": "studies.pareto:pareto_study",
     "ParetoResult": "studies.pareto:ParetoResult",

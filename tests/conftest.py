@@ -2,7 +2,7 @@
 
 import os
 
-from energympc.parameters import Params, load_params
+from energympc.vehicle.parameters import Params, load_params
 
 # An unexpected exception inside a controller step is re-raised (energympc.errors.strict):
 # a test fails on it instead of flying through it as a failed solve.

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from energympc import model as M
-from energympc.battery.ageing import aged_params
-from energympc.controllers.builders import nmpc_voltage_limit
-from energympc.manoeuvres import get_manoeuvre
-from energympc.nmpc import NMPCController
+from energympc.control.nmpc import NMPCController
 from energympc.ocp import NMPCConfig
-from energympc.parameters import load_constraints, load_params
 from energympc.simulation import initial_state, simulate
+from energympc.simulation.manoeuvres import get_manoeuvre
+from energympc.supervisor.build import nmpc_voltage_limit
+from energympc.vehicle import model as M
+from energympc.vehicle.ageing import aged_params
+from energympc.vehicle.parameters import load_constraints, load_params
 
 ROOT = Path(__file__).resolve().parents[1]
 EOL_FILE = ROOT / "studies" / "packs" / "tvc2_end_of_life.yaml"
@@ -125,7 +125,7 @@ def test_run_cli_shows_the_limit_on_the_end_of_life_pack(tmp_path):
 def test_the_fallback_is_held_to_the_same_limits():
     """The PID knows nothing of the pack: the supervisor caps its throttle with the NMPC's
     battery limits (at full throttle an end-of-life pack at 25 % SOC would sag below them)."""
-    from energympc.controllers.builders import build_nmpc, build_supervised
+    from energympc.supervisor.build import build_nmpc, build_supervised
 
     P = aged_params(load_params()).replace(**{"battery.initial_soc_pct": 25.0})
     C = load_constraints()

@@ -7,11 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from energympc.battery.measures import current_at, hover_use, thrust_at
 from energympc.cli import main
 from energympc.errors import InputError
-from energympc.manoeuvres import get_manoeuvre
-from energympc.parameters import load_params
+from energympc.simulation.manoeuvres import get_manoeuvre
 from energympc.studies.bound import (
     BoundProblem,
     convex_underestimator,
@@ -19,6 +17,8 @@ from energympc.studies.bound import (
     problem_for_manoeuvre,
     solve_bound,
 )
+from energympc.studies.measures import current_at, hover_use, thrust_at
+from energympc.vehicle.parameters import load_params
 
 
 def test_underestimator_is_below_the_curve_convex_and_nondecreasing():
@@ -70,7 +70,7 @@ def test_a_tighter_tilt_cone_or_target_out_of_reach_is_reported():
 
 def test_bound_is_below_closed_loop_runs_that_reach_the_target():
     """PID runs of the shipped manoeuvres (the NMPC ones are checked in test_pareto)."""
-    from energympc.pid import CascadedPID
+    from energympc.control.pid import CascadedPID
     from energympc.simulation import simulate
 
     params = load_params()

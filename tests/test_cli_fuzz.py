@@ -282,14 +282,14 @@ _REAL_RUN = [True]  # does the current case fly its closed loop (see run_case)?
 @contextlib.contextmanager
 def cheap_runs():
     """Expensive calls made cheap after validation (see the module docstring)."""
-    import energympc.controllers.builders as builders
-    import energympc.plots as plots
+    import energympc.report.plots as plots
     import energympc.simulation as sim
     import energympc.studies.bound as bound
     import energympc.studies.executors as ex
     import energympc.studies.pareto as pareto
+    import energympc.supervisor.build as builders
     from energympc.limits import check_run_size
-    from energympc.model import param_vector
+    from energympc.vehicle.model import param_vector
 
     orig_sim = sim.simulate
     orig_build_nmpc = builders.build_nmpc
@@ -353,7 +353,7 @@ def cheap_runs():
         pass
     # the endurance integrations, the PyBaMM cross-check and the C export: after their inputs
     # were checked (the SOC and reserve checks run first in every endurance entry point)
-    import energympc.solvers.export as export
+    import energympc.bench.export as export
     import energympc.studies.endurance as endurance
     import energympc.validation.pybamm_reference as pybamm_ref
 

@@ -5,10 +5,10 @@ the supervisor's status says what happened."""
 import numpy as np
 import pytest
 
-from energympc.controllers import build_nmpc, build_supervised
-from energympc.manoeuvres import get_manoeuvre
-from energympc.parameters import load_constraints, load_params
 from energympc.simulation import simulate
+from energympc.simulation.manoeuvres import get_manoeuvre
+from energympc.supervisor.build import build_nmpc, build_supervised
+from energympc.vehicle.parameters import load_constraints, load_params
 
 
 class Flaky:

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from conftest import ideal_supply
 
-from energympc import quaternion as quat
-from energympc.delay import DelayCompensated, DelayCompensator, InputHistory
-from energympc.model import NX, hover_trim, param_vector
-from energympc.reference import SetPoint
+from energympc.control.delay import DelayCompensated, DelayCompensator, InputHistory
+from energympc.control.reference import SetPoint
 from energympc.simulation import initial_state, simulate
+from energympc.vehicle import quaternion as quat
+from energympc.vehicle.model import NX, hover_trim, param_vector
 
 P = ideal_supply()  # not the battery under test here (conftest.ideal_supply)
 TRIM = hover_trim(param_vector(P))
@@ -83,8 +83,8 @@ def test_zero_delay_wrapper_is_transparent():
 def test_compensated_nmpc_is_the_delay_free_loop_shifted_by_the_delay():
     # With an exact model the compensated loop acts at t + d on x(t + d): from time d on it
     # flies exactly the delay-free closed loop started at x(d) (the first d is dead time).
-    from energympc.controllers import build_nmpc
-    from energympc.parameters import load_constraints
+    from energympc.supervisor.build import build_nmpc
+    from energympc.vehicle.parameters import load_constraints
 
     c = load_constraints()
     nmpc = build_nmpc(P, c)

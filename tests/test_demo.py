@@ -8,7 +8,7 @@ import numpy as np
 
 from energympc.cli import main
 from energympc.identification.current import shipped_bench_csv
-from energympc.parameters import load_params
+from energympc.vehicle.parameters import load_params
 
 
 def test_demo_end_to_end(tmp_path, capsys):

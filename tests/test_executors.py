@@ -21,11 +21,11 @@ from energympc.studies.store import ResultStore
 
 def hover_task(task: dict) -> dict:
     """A real closed-loop run (PID, 0.4 s) from a tilted start: deterministic numbers."""
-    from energympc import quaternion as quat
-    from energympc.parameters import load_params
-    from energympc.pid import CascadedPID
-    from energympc.reference import SetPoint
+    from energympc.control.pid import CascadedPID
+    from energympc.control.reference import SetPoint
     from energympc.simulation import initial_state, simulate
+    from energympc.vehicle import quaternion as quat
+    from energympc.vehicle.parameters import load_params
 
     params = load_params()
     x0 = initial_state(

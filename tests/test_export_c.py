@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from energympc.cli import main
-from energympc.model import INPUT_NAMES, STATE_NAMES
+from energympc.vehicle.model import INPUT_NAMES, STATE_NAMES
 
 COLS = ["t_s", *STATE_NAMES, *INPUT_NAMES, "current_a", "voltage_v"]
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -55,10 +55,10 @@ def test_project_files_and_header(project):
 
 
 def test_example_flies_case_and_matches_python_loop(x86_csv):
-    from energympc.benchmark import benchmark_case
-    from energympc.nmpc import NMPCConfig, NMPCController
-    from energympc.parameters import load_params
+    from energympc.bench.case import benchmark_case
+    from energympc.control.nmpc import NMPCConfig, NMPCController
     from energympc.simulation import simulate
+    from energympc.vehicle.parameters import load_params
 
     c = x86_csv
     target = np.array([0.0, 0.0, -1.0])

@@ -5,19 +5,19 @@ supervisor takes over in the faulty period and the vehicle stays within 0.3 m.""
 import numpy as np
 import pytest
 
-from energympc.controllers import build_nmpc, build_supervised
+from energympc.control.reference import SetPoint
 from energympc.errors import InputError
-from energympc.faults import (
+from energympc.simulation import Wind, simulate
+from energympc.simulation.faults import (
     BelowGround,
     FailingSolver,
     LatencySpikes,
     NonFiniteMeasurement,
     parse_inject,
 )
-from energympc.parameters import load_constraints, load_params
-from energympc.reference import SetPoint
-from energympc.simulation import Wind, simulate
 from energympc.supervisor import FALLBACK, SupervisorConfig
+from energympc.supervisor.build import build_nmpc, build_supervised
+from energympc.vehicle.parameters import load_constraints, load_params
 
 P = load_params()
 C = load_constraints()
@@ -138,9 +138,9 @@ def test_deadline_miss_in_the_middle_of_a_relocation_under_mismatch(nmpc, k):
     4.5 m/s wind (Monte Carlo draw 0): the PID takes over mid-manoeuvre and the NMPC is re-armed;
     the vehicle stays airborne and ends within 0.3 m. (Fading the NMPC's last gimbal command into
     the PID's output tipped the vehicle over here: the hand-over keeps only the throttle fade.)"""
-    from energympc.manoeuvres import get_manoeuvre
-    from energympc.mismatch import Mismatch
+    from energympc.simulation.manoeuvres import get_manoeuvre
     from energympc.studies.robustness import draw_case
+    from energympc.vehicle.mismatch import Mismatch
 
     man = get_manoeuvre("relocate_2m")
     case = draw_case(0)

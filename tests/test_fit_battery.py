@@ -143,7 +143,7 @@ def test_out_writes_png_and_json(short_csv, tmp_path, capsys):
 def test_params_updates_only_fitted_battery_keys(short_csv, tmp_path, capsys):
     import yaml
 
-    from energympc.parameters import DATA
+    from energympc.vehicle.parameters import DATA
 
     target = tmp_path / "p.yaml"
     shutil.copy(DATA / "tvc2.yaml", target)
@@ -155,7 +155,7 @@ def test_params_updates_only_fitted_battery_keys(short_csv, tmp_path, capsys):
     assert {k: v for k, v in after.items() if k != "battery"} == {
         k: v for k, v in before.items() if k != "battery"
     }
-    from energympc.parameters import load_params
+    from energympc.vehicle.parameters import load_params
 
     bp = BatteryParams.from_params(load_params(target))
     assert bp.r0_ohm == pytest.approx(TRUTH["r0_ohm"], rel=0.05)
@@ -221,7 +221,7 @@ def test_missing_column(tmp_path, capsys):
 def test_non_monotone_ocv_table_in_params(pulse_csv, tmp_path, capsys):
     import yaml
 
-    from energympc.parameters import DATA
+    from energympc.vehicle.parameters import DATA
 
     target = tmp_path / "p.yaml"
     d = yaml.safe_load((DATA / "tvc2.yaml").read_text())

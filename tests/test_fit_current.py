@@ -12,8 +12,8 @@ import pytest
 from energympc.cli import main
 from energympc.identification.current import fit_current
 from energympc.io.ulog import write_ulog
-from energympc.model import ISOC, NX, get_model, param_vector
-from energympc.parameters import load_params
+from energympc.vehicle.model import ISOC, NX, get_model, param_vector
+from energympc.vehicle.parameters import load_params
 
 BENCH = Path(__file__).resolve().parents[1] / "identification" / "bench"
 TYTO = BENCH / "current_tyto.csv"

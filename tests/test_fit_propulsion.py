@@ -175,7 +175,7 @@ def test_predict_without_overlap_exits_2(tmp_path, capsys):
 def test_params_file_gets_the_map(tmp_path, capsys):
     import yaml
 
-    from energympc.parameters import DATA, load_params
+    from energympc.vehicle.parameters import DATA, load_params
 
     target = tmp_path / "p.yaml"
     target.write_text((DATA / "tvc2.yaml").read_text())

@@ -15,7 +15,7 @@ import yaml
 
 from energympc.identification import synthetic
 from energympc.identification.pipeline import identify
-from energympc.parameters import load_params
+from energympc.vehicle.parameters import load_params
 
 TOL = 0.02
 

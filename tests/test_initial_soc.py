@@ -58,9 +58,9 @@ def test_simulate_starts_at_the_given_soc_and_sags_more_when_low(capsys):
 def test_optimum_comparison_ratios_above_hover():
     """The ratios of issue 10 (best and knee energy above hover over the optimum's), on rows of
     known energies and a given optimum; and the note when the optimum is not above hover."""
-    from energympc.battery.measures import hover_use
-    from energympc.parameters import load_params
+    from energympc.studies.measures import hover_use
     from energympc.studies.pareto import StudySpec, optimum_comparison
+    from energympc.vehicle.parameters import load_params
 
     params = load_params().replace(**{"battery.initial_soc_pct": 60.0})
     e_h = hover_use(params, 5.0, 60.0)["energy_wh"]

@@ -5,15 +5,15 @@ import time
 
 import pytest
 
+from energympc.control.pid import CascadedPID
 from energympc.errors import InputError
 from energympc.limits import MAX_TASKS, check_run_size, max_record_bytes
-from energympc.manoeuvres import get_manoeuvre
-from energympc.outputs import check_output_dir, check_output_file
-from energympc.parameters import load_params
-from energympc.pid import CascadedPID
+from energympc.report.outputs import check_output_dir, check_output_file
+from energympc.simulation.manoeuvres import get_manoeuvre
 from energympc.studies.bound import BoundProblem, solve_bound
 from energympc.studies.pareto import StudySpec
 from energympc.studies.robustness import default_tasks
+from energympc.vehicle.parameters import load_params
 
 
 def test_a_run_that_would_not_fit_in_memory_is_refused_before_it_starts():

@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from energympc import quaternion as quat
+from energympc.control.pid import CascadedPID
 from energympc.errors import InputError
-from energympc.manoeuvres import Circle, get_manoeuvre, load_manoeuvres
-from energympc.parameters import load_params
-from energympc.pid import CascadedPID
 from energympc.simulation import simulate
+from energympc.simulation.manoeuvres import Circle, get_manoeuvre, load_manoeuvres
+from energympc.vehicle import quaternion as quat
+from energympc.vehicle.parameters import load_params
 
 P = load_params()
 BASE = ("hover", "climb_1m", "relocate_2m", "pitch_recovery", "yaw_90", "circle")
@@ -164,7 +164,7 @@ def test_every_library_manoeuvre_is_flown_to_its_target_by_the_pid(mid):
 def test_set_point_rows_follow_its_fields():
     """A set point is the same row at every time (at rest, upright at its yaw, unit quaternion),
     whatever the shape of the times asked for, and follows its fields when they change."""
-    from energympc.reference import SetPoint
+    from energympc.control.reference import SetPoint
 
     sp = SetPoint((2.0, -1.0, -1.5), yaw_rad=0.6)
     rows = sp.states(np.linspace(0.0, 3.0, 26))

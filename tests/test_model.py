@@ -5,8 +5,10 @@ and a sagging pack giving less thrust at the same throttle."""
 import numpy as np
 import pytest
 
-from energympc import quaternion as quat
-from energympc.model import (
+from energympc.control.reference import SetPoint
+from energympc.simulation import initial_state, simulate
+from energympc.vehicle import quaternion as quat
+from energympc.vehicle.model import (
     ISOC,
     NX,
     PI,
@@ -16,9 +18,7 @@ from energympc.model import (
     servo_for_angles,
     throttle_for_thrust,
 )
-from energympc.parameters import load_params
-from energympc.reference import SetPoint
-from energympc.simulation import initial_state, simulate
+from energympc.vehicle.parameters import load_params
 
 P = load_params()
 PV = param_vector(P)

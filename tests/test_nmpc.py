@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from energympc import codegen
-from energympc.benchmark import benchmark_case, recovery_time_s
-from energympc.model import NX
-from energympc.nmpc import NMPCConfig, NMPCController
-from energympc.parameters import load_params
+from energympc.bench.case import benchmark_case, recovery_time_s
+from energympc.control.nmpc import NMPCConfig, NMPCController
 from energympc.simulation import simulate
+from energympc.solvers import codegen
+from energympc.vehicle.model import NX
+from energympc.vehicle.parameters import load_params
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +73,7 @@ def test_ipopt_controller_same_interface(case):
 
 def test_registry_signature(case):
     x0, ref, cfg, params = case
-    from energympc.parameters import load_constraints
+    from energympc.vehicle.parameters import load_constraints
 
     ctrl = NMPCController(params, load_constraints(), control_rate_hz=50.0)
     assert ctrl.solver_name == "sqp-rti/riccati-pdas"

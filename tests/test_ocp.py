@@ -4,13 +4,13 @@ exact QP solves, energy hooks (weight lowers energy use, epsilon constraint hold
 import numpy as np
 import pytest
 
-from energympc import model as M
-from energympc.benchmark import benchmark_case
+from energympc.bench.case import benchmark_case
+from energympc.control.nmpc import NMPCController, stage_cost_numeric
 from energympc.errors import InputError
-from energympc.nmpc import NMPCController, stage_cost_numeric
 from energympc.ocp import MultipleShootingOCP, NMPCConfig, RadauOCP
-from energympc.parameters import load_params
 from energympc.solvers.ipopt import IpoptSolver
+from energympc.vehicle import model as M
+from energympc.vehicle.parameters import load_params
 
 
 @pytest.fixture(scope="module")

@@ -8,13 +8,13 @@ import json
 import numpy as np
 import pytest
 
+from energympc.control.reference import Trajectory
 from energympc.errors import InputError
-from energympc.manoeuvres import get_manoeuvre
-from energympc.parameters import load_params
-from energympc.reference import Trajectory
+from energympc.simulation.manoeuvres import get_manoeuvre
 from energympc.studies import optimum as optimum_module
 from energympc.studies.optimum import OptimumNLP, optimum_for_manoeuvre
 from energympc.studies.pareto import StudySpec, cached_optimum, optimal_path_point
+from energympc.vehicle.parameters import load_params
 
 
 def _line(n=6, T=5.0):

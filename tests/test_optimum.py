@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from energympc.manoeuvres import get_manoeuvre
-from energympc.parameters import load_params
+from energympc.simulation.manoeuvres import get_manoeuvre
 from energympc.studies.optimum import OptimumNLP, optimum_for_manoeuvre
+from energympc.vehicle.parameters import load_params
 
 N = 10  # 0.5 s intervals over 5 s: coarse, fast; the CLI and studies use 50
 
@@ -31,7 +31,7 @@ def test_hover_manoeuvre_gives_the_hover_energy(nlp):
 
 
 def test_relocation_costs_more_than_hover_and_less_than_a_closed_loop_run(nlp):
-    from energympc.pid import CascadedPID
+    from energympc.control.pid import CascadedPID
     from energympc.simulation import simulate
     from energympc.studies.bound import problem_for_manoeuvre as bound_problem
     from energympc.studies.bound import solve_bound

@@ -9,7 +9,7 @@ import yaml
 
 from energympc.cli import main
 from energympc.errors import InputError
-from energympc.parameters import DATA, load_constraints, load_params
+from energympc.vehicle.parameters import DATA, load_constraints, load_params
 
 SHIPPED = yaml.safe_load((DATA / "tvc2.yaml").read_text())
 SHIPPED_C = yaml.safe_load((DATA / "constraints.yaml").read_text())
@@ -34,7 +34,7 @@ def test_replace_and_throttle_safe_band():
     assert p.data["inertia_kgm2"]["xx"] == 0.03
     d = copy.deepcopy(SHIPPED_C)
     d["bounds"]["throttle_safe"] = [0.3, 0.7]
-    from energympc.parameters import Constraints
+    from energympc.vehicle.parameters import Constraints
 
     c = Constraints(d)
     assert c.u_lower[2] == 0.3 and c.u_upper[2] == 0.7
@@ -161,7 +161,7 @@ def test_shipped_current_curve_is_the_documented_momentum_theory_prior():
     to it (energympc.battery), and it is a usable curve: positive and increasing on [0, 1]."""
     import numpy as np
 
-    from energympc.battery.prior import fit_prior_polynomial, momentum_theory_current_a
+    from energympc.vehicle.prior import fit_prior_polynomial, momentum_theory_current_a
 
     p = load_params()
     b = p.battery

@@ -70,8 +70,8 @@ def test_epsilon_front_on_the_relocation_is_a_real_tradeoff():
 
 
 def test_bound_is_below_every_nmpc_run_that_reaches_the_target(relocate, climb):
-    from energympc.manoeuvres import get_manoeuvre
-    from energympc.parameters import load_params
+    from energympc.simulation.manoeuvres import get_manoeuvre
+    from energympc.vehicle.parameters import load_params
 
     params = load_params()
     for mid, df in (("relocate_2m", relocate[1]), ("climb_1m", climb[0])):

@@ -10,17 +10,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from energympc.benchmark import benchmark_case
-from energympc.cli import main
-from energympc.nmpc import NMPCConfig, NMPCController
-from energympc.parameters import load_params
-from energympc.peers import (
+from energympc.bench.acados import (
     AcadosController,
     AcadosPeer,
     PeerInstallError,
     ensure_venv,
     run_peer_bench,
 )
+from energympc.bench.case import benchmark_case
+from energympc.cli import main
+from energympc.control.nmpc import NMPCConfig, NMPCController
+from energympc.vehicle.parameters import load_params
 
 
 @pytest.fixture(scope="module")

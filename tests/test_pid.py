@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from conftest import ideal_supply
 
-from energympc import quaternion as quat
-from energympc.mismatch import Mismatch
-from energympc.model import get_model
-from energympc.parameters import load_constraints
-from energympc.pid import CascadedPID, PIDGains
-from energympc.reference import SetPoint
+from energympc.control.pid import CascadedPID, PIDGains
+from energympc.control.reference import SetPoint
 from energympc.simulation import Wind, initial_state, simulate
+from energympc.vehicle import quaternion as quat
+from energympc.vehicle.mismatch import Mismatch
+from energympc.vehicle.model import get_model
+from energympc.vehicle.parameters import load_constraints
 
 P = ideal_supply()  # not the battery under test here (conftest.ideal_supply)
 C = load_constraints()
@@ -90,7 +90,7 @@ def test_extreme_mass_mismatch_thrust_integrator_compensates():
     assert res.metrics["final_position_error_m"] < 0.02
     # The steady throttle is the heavier vehicle's trim, found by the integrator.
     T_needed = 1.2 * P.mass_kg * P.gravity_mps2
-    from energympc.model import param_vector, throttle_for_thrust
+    from energympc.vehicle.model import param_vector, throttle_for_thrust
 
     assert res.df["dF"].iloc[-1] == pytest.approx(throttle_for_thrust(T_needed, param_vector(P)),
                                                   abs=2e-3)  # fmt: skip

@@ -11,7 +11,8 @@ import pytest
 
 from energympc.cli import main
 from energympc.errors import InputError
-from energympc.io.bench import dshot_to_throttle, read_bench
+from energympc.io.bench import read_bench
+from energympc.io.esc import dshot_to_throttle
 from energympc.io.tyto import read_tyto
 
 DATA = Path(__file__).resolve().parent / "data" / "readers"

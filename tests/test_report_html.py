@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from energympc import quaternion as quat
-from energympc.faults import FailingSolver
-from energympc.model import NX
-from energympc.parameters import load_params
-from energympc.pid import CascadedPID
-from energympc.reference import SetPoint
-from energympc.report_html import render, report_data, write_report
+from energympc.control.pid import CascadedPID
+from energympc.control.reference import SetPoint
+from energympc.report.html import render, report_data, write_report
 from energympc.simulation import initial_state, simulate
+from energympc.simulation.faults import FailingSolver
 from energympc.supervisor import Supervisor
+from energympc.vehicle import quaternion as quat
+from energympc.vehicle.model import NX
+from energympc.vehicle.parameters import load_params
 
 P = load_params()
 ROOT = Path(__file__).resolve().parents[1]

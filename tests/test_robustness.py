@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from energympc.mismatch import GROUPS
 from energympc.studies.robustness import default_tasks, draw_case, run_case, summarise
+from energympc.vehicle.mismatch import GROUPS
 
 
 def test_draws_cover_the_report_cases_and_are_paired_across_settings():

@@ -7,12 +7,12 @@ import ctypes
 import numpy as np
 import pytest
 
-from energympc import model as M
-from energympc.benchmark import benchmark_case
-from energympc.nmpc import NMPCConfig, NMPCController
-from energympc.parameters import load_params
+from energympc.bench.case import benchmark_case
+from energympc.control.nmpc import NMPCConfig, NMPCController
 from energympc.simulation import simulate
-from energympc.solvers.closed_loop import simulate_compiled
+from energympc.simulation.compiled import simulate_compiled
+from energympc.vehicle import model as M
+from energympc.vehicle.parameters import load_params
 
 
 @pytest.fixture(scope="module")
@@ -147,8 +147,8 @@ def test_plan_cost_terms_in_c_are_the_ocp_function(case):
 def test_compiled_closed_loop_is_the_python_loop_in_wind(case):
     """The studies' compiled loop (plant + controller in C, one call) against the simulator's
     Python loop on the same C controller: gusty wind, mismatched plant, a moving reference."""
-    from energympc.manoeuvres import get_manoeuvre
     from energympc.simulation import Wind
+    from energympc.simulation.manoeuvres import get_manoeuvre
 
     params = case[3]
     man = get_manoeuvre("relocate_2m")

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from conftest import ideal_supply
 
+from energympc.control.reference import SetPoint
 from energympc.errors import InputError
-from energympc.mismatch import Mismatch
-from energympc.model import hover_trim, param_vector, throttle_for_thrust
-from energympc.reference import SetPoint
 from energympc.simulation import Wind, initial_state, simulate
+from energympc.vehicle.mismatch import Mismatch
+from energympc.vehicle.model import hover_trim, param_vector, throttle_for_thrust
 
 P = ideal_supply()  # not the battery under test here (conftest.ideal_supply)
 PV = param_vector(P)

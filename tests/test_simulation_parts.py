@@ -8,10 +8,8 @@ import pandas as pd
 import pytest
 from conftest import ideal_supply
 
+from energympc.control.reference import SetPoint
 from energympc.errors import InputError
-from energympc.model import ISOC, NU, NX, STATE_NAMES, hover_trim, param_vector
-from energympc.parameters import load_constraints, load_params
-from energympc.reference import SetPoint
 from energympc.simulation import (
     CommandSanitiser,
     DelayLine,
@@ -27,6 +25,8 @@ from energympc.simulation import (
     simulate,
     summarise,
 )
+from energympc.vehicle.model import ISOC, NU, NX, STATE_NAMES, hover_trim, param_vector
+from energympc.vehicle.parameters import load_constraints, load_params
 
 # ------------------------------------------------------------------------------ delay line
 
@@ -373,8 +373,8 @@ def test_summarise_settling_time_when_never_off_and_when_never_back():
 def test_compiled_loop_shares_the_argument_checks():
     """The C closed loop checks its run as the Python loop does (it used to start allocating a
     1e9 s run, and an infinite rate ratio raised OverflowError)."""
-    from energympc.nmpc import NMPCConfig, NMPCController
-    from energympc.solvers.closed_loop import simulate_compiled
+    from energympc.control.nmpc import NMPCConfig, NMPCController
+    from energympc.simulation.compiled import simulate_compiled
 
     params = load_params()
     ctrl = NMPCController(NMPCConfig.from_constraints(), params=params)

@@ -6,14 +6,14 @@ import json
 import numpy as np
 import pytest
 
-from energympc import model as M
-from energympc.benchmark import benchmark_case, recovery_time_s
+from energympc.bench.case import benchmark_case, recovery_time_s
+from energympc.control.nmpc import NMPCConfig, NMPCController
 from energympc.errors import InputError
-from energympc.manoeuvres import get_manoeuvre
-from energympc.nmpc import NMPCConfig, NMPCController
-from energympc.parameters import load_params
 from energympc.simulation import simulate
-from energympc.solvers.closed_loop import simulate_compiled
+from energympc.simulation.compiled import simulate_compiled
+from energympc.simulation.manoeuvres import get_manoeuvre
+from energympc.vehicle import model as M
+from energympc.vehicle.parameters import load_params
 
 
 @pytest.fixture(scope="module")

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 from conftest import ideal_supply
 
-from energympc.model import ISOC, NX, hover_trim, param_vector
-from energympc.parameters import load_constraints, load_params
-from energympc.pid import CascadedPID
-from energympc.reference import SetPoint
+from energympc.control.pid import CascadedPID
+from energympc.control.reference import SetPoint
 from energympc.simulation import simulate
 from energympc.supervisor import FALLBACK, LANDED, NMPC, Supervisor, SupervisorConfig
+from energympc.vehicle.model import ISOC, NX, hover_trim, param_vector
+from energympc.vehicle.parameters import load_constraints, load_params
 
 P = ideal_supply()  # not the battery under test here (conftest.ideal_supply)
 C = load_constraints()
@@ -193,9 +193,9 @@ def test_preflight_initialisation_is_one_untimed_solve_before_the_first_period()
 
 
 def test_offset_free_integrator_removes_the_steady_offset_of_wind_and_mass_errors():
-    from energympc.controllers import build_nmpc, build_supervised
-    from energympc.mismatch import Mismatch
     from energympc.simulation import Wind
+    from energympc.supervisor.build import build_nmpc, build_supervised
+    from energympc.vehicle.mismatch import Mismatch
 
     nmpc = build_nmpc(P, C)
     plant = Mismatch.scaled(mass=1.2).apply(P)  # 20 % heavier than the NMPC's model
@@ -212,7 +212,7 @@ def test_offset_free_integrator_removes_the_steady_offset_of_wind_and_mass_error
 
 
 def test_reserve_landing_with_the_real_nmpc_releases_its_terminal_soc_constraint():
-    from energympc.controllers import build_nmpc, build_supervised
+    from energympc.supervisor.build import build_nmpc, build_supervised
 
     params = P.replace(**{"battery.initial_soc_pct": 31.0})
     nmpc = build_nmpc(P, C, soc_reserve_pct=30.0)

@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from energympc import quaternion as quat
-from energympc.model import ISOC, NX, get_model, hover_trim, param_vector
-from energympc.parameters import load_constraints, load_params
 from energympc.supervisor import SupervisorConfig
 from energympc.supervisor.checks import BatteryCheck, EstimateCheck, PlanCheck, PrimaryCheck
+from energympc.vehicle import quaternion as quat
+from energympc.vehicle.model import ISOC, NX, get_model, hover_trim, param_vector
+from energympc.vehicle.parameters import load_constraints, load_params
 
 CFG = SupervisorConfig()
 C = load_constraints()
@@ -178,8 +178,8 @@ def test_landing_voltage_prediction_converges_at_every_soc_and_landing_length(ba
     down to SOC 3 % and with charged RC branches (trimming once a step was 0.5 V off there)."""
     import casadi as ca
 
-    from energympc.model import NP, rk4
     from energympc.supervisor.checks import _landing_parts, landing_voltage_function
+    from energympc.vehicle.model import NP, rk4
 
     b, _, u_trim, pv = battery
     rates, trimmed = _landing_parts()

@@ -1,4 +1,4 @@
-"""The supervisor's compiled period (supervisor.kernels, energympc.fastcall): the ctypes path,
+"""The supervisor's compiled period (supervisor.kernels, energympc.solvers.fastcall): the ctypes path,
 the CasADi-Function path and the general per-part path of the checks give the same numbers, on
 random (seeded) states, plans and command histories; without a compiler it still works."""
 
@@ -10,15 +10,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from energympc import quaternion as quat
-from energympc.codegen import _compiler
-from energympc.delay import DelayCompensator, InputHistory
-from energympc.fastcall import FastFunction
-from energympc.model import ISOC, NU, NX, get_model, hover_trim, param_vector
-from energympc.parameters import load_constraints, load_params
+from energympc.control.delay import DelayCompensator, InputHistory
+from energympc.solvers.codegen import _compiler
+from energympc.solvers.fastcall import FastFunction
 from energympc.supervisor import SupervisorConfig
 from energympc.supervisor.checks import BatteryCheck, PrimaryCheck
 from energympc.supervisor.kernels import PRE_SEGMENTS, StepKernels
+from energympc.vehicle import quaternion as quat
+from energympc.vehicle.model import ISOC, NU, NX, get_model, hover_trim, param_vector
+from energympc.vehicle.parameters import load_constraints, load_params
 
 P = load_params()
 PV = param_vector(P)
@@ -104,7 +104,7 @@ def test_the_ring_gives_the_sub_steps_of_the_history_bit_for_bit():
     (delay.ring_substeps), are the Python path's (DelayCompensator.substeps, fill), to the
     bit: random histories with late commands held back (equal effect times), cuts inside,
     outside and on a switch, and a ring that no longer reaches back far enough."""
-    from energympc.delay import ring_substeps
+    from energympc.control.delay import ring_substeps
 
     rng = np.random.default_rng(RNG_SEED + 2)
     R, S = 4, 3
@@ -277,11 +277,11 @@ def test_plan_envelope_voltages_and_command_flags_agree_with_the_checks(n_rc, wi
 
 @needs_cc
 def test_supervised_flight_is_the_same_with_and_without_compiled_calls():
-    from energympc.benchmark import benchmark_case
-    from energympc.controllers import build_nmpc
-    from energympc.pid import CascadedPID
+    from energympc.bench.case import benchmark_case
+    from energympc.control.pid import CascadedPID
     from energympc.simulation import simulate
     from energympc.supervisor import Supervisor
+    from energympc.supervisor.build import build_nmpc
 
     x0, ref = benchmark_case(P)
     runs = []
@@ -346,7 +346,7 @@ def test_compiled_call_matches_the_function_and_refuses_sparse_inputs():
 
 
 def test_an_unusable_library_falls_back_to_the_casadi_function(monkeypatch, tmp_path):
-    import energympc.fastcall as fastcall
+    import energympc.solvers.fastcall as fastcall
 
     bogus = tmp_path / "not_a_library.so"
     bogus.write_text("not ELF")

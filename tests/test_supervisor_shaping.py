@@ -4,9 +4,7 @@ hold-and-land reference, the integrator's shift and its conditions."""
 import numpy as np
 import pytest
 
-from energympc import quaternion as quat
-from energympc.model import NX
-from energympc.reference import SetPoint, TimeSeries
+from energympc.control.reference import SetPoint, TimeSeries
 from energympc.supervisor import SupervisorConfig
 from energympc.supervisor.shaping import (
     Clamped,
@@ -15,6 +13,8 @@ from energympc.supervisor.shaping import (
     landing_reference,
     landing_time_s,
 )
+from energympc.vehicle import quaternion as quat
+from energympc.vehicle.model import NX
 
 CFG = SupervisorConfig()
 

@@ -83,7 +83,7 @@ def test_pybamm_request_maps_the_pack_to_one_cell():
 def reference():
     """Both simulated profiles and PyBaMM's answer: the default pack on both profiles, and a
     1-RC pack with an R0(SOC) table on the relocation (one PyBaMM run)."""
-    from energympc.parameters import load_params
+    from energympc.vehicle.parameters import load_params
 
     profiles = pr.make_profiles(load_params(), pr.PROFILES)
     bp = BatteryParams.default()

@@ -1,13 +1,13 @@
 """energympc's benchmark OCP built in acados: the peer of ``energympc bench --peers``.
 
 Runs inside the acados virtual environment (``comma-deps-acados``, which vendors its own
-CasADi), never in the project's: :mod:`energympc.peers.acados` creates that environment, puts
+CasADi), never in the project's: :mod:`energympc.bench.acados` creates that environment, puts
 the energympc package in use on ``PYTHONPATH`` and starts this script as a worker that answers
 one JSON request per line on stdin (replies on the original stdout; everything acados, make or
 the template renderer print goes to stderr).
 
 The OCP is energympc's multiple-shooting OCP (report eq. 14-19), written with energympc's own
-symbolic functions (:func:`energympc.ocp.tracking_error`, :func:`energympc.model.dynamics`):
+symbolic functions (:func:`energympc.ocp.tracking_error`, :func:`energympc.vehicle.model.dynamics`):
 
     min  sum_{k<N} h * track * (e_k' diag(Q) e_k + du_k' diag(R) du_k)
          + track * mayer * e_N' diag(Q) e_N,      du_k = u_k - u_s,  track = w_track/track_scale
@@ -119,8 +119,8 @@ class AcadosCase:
         import casadi as ca
         import numpy as np
 
-        from energympc import model as M
         from energympc.ocp import NMPCConfig, ParamLayout, tracking_error
+        from energympc.vehicle import model as M
 
         self.np, self.ca, self.M = np, ca, M
         cfg = NMPCConfig(**{k: tuple(v) if isinstance(v, list) else v

@@ -157,8 +157,8 @@ def plant_from_args(args, params, wind=None):
     """(wind, mismatch, plant_params, delay_s) from the :func:`add_plant_arguments` options, on
     top of the manoeuvre's ``wind``; validates the rate ratio before anything runs."""
     from ..errors import InputError
-    from ..mismatch import Mismatch
     from ..simulation import Wind
+    from ..vehicle.mismatch import Mismatch
 
     if args.wind_speed is not None or args.wind_from is not None or args.gust is not None:
         base = wind or Wind(0.0, 45.0, 0.0)

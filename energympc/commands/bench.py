@@ -6,10 +6,10 @@ H = 2 s, N = 25, RK4 with 4 substeps, Q, R, mayer 10, u_s from constraints.yaml;
 the embedded SQP converged and the embedded RTI (IPOPT cold: solves timed at every 10th state of
 the warm loop, or a full closed loop with ``--full``); then an RTI horizon sweep N in
 {10, 25, 50, 100} (H = 2 s); then the RTI step with the OCP on the full battery state (16
-states) beside the 14-state OCP, interleaved step by step (energympc.benchmark.
+states) beside the 14-state OCP, interleaved step by step (energympc.bench.case.
 state_count_comparison; alone with ``--battery-states``). Closed-loop cost, the same for every
 solver: sum over plant samples of dt * l(x, u) plus mayer_factor * l_nc(x_end)
-(energympc.nmpc.closed_loop_cost). Times are wall times of the controller's step (Python
+(energympc.control.nmpc.closed_loop_cost). Times are wall times of the controller's step (Python
 included), measured side by side on this machine.
 """
 
@@ -20,7 +20,12 @@ import time
 
 import numpy as np
 
-from ..benchmark import benchmark_case, recovery_time_s, state_count_comparison, supervisor_overhead
+from ..bench.case import (
+    benchmark_case,
+    recovery_time_s,
+    state_count_comparison,
+    supervisor_overhead,
+)
 from ._common import positive_float, positive_int, print_json
 
 HELP = "benchmark the NMPC solvers (IPOPT vs embedded RTI) on the report's -30 deg recovery"
@@ -49,10 +54,10 @@ def add_arguments(p):
 def open_loop_check(cfg, params, x0, reference) -> dict:
     """Report 3.3 sanity check: first OCP solved converged by the embedded SQP and by IPOPT
     (both from the hover guess), and by IPOPT on Radau collocation (N=6, D=4)."""
-    from ..model import hover_trim, param_vector
-    from ..nmpc import NMPCController
+    from ..control.nmpc import NMPCController
     from ..ocp import RadauOCP
     from ..solvers.ipopt import IpoptSolver
+    from ..vehicle.model import hover_trim, param_vector
 
     emb = NMPCController(cfg, solver="embedded", mode="converged", params=params, tol=1e-10,
                          max_iter=500)  # fmt: skip
@@ -98,7 +103,7 @@ def open_loop_check(cfg, params, x0, reference) -> dict:
 
 
 def closed_loop(ctrl, params, x0, reference, duration, cfg) -> dict:
-    from ..nmpc import closed_loop_cost
+    from ..control.nmpc import closed_loop_cost
     from ..simulation import simulate
 
     t0 = time.perf_counter()
@@ -134,8 +139,8 @@ def closed_loop(ctrl, params, x0, reference, duration, cfg) -> dict:
 def cold_samples(cfg, params, sim, reference, every: int = 10) -> dict:
     """IPOPT cold (hover guess every solve) at every ``every``-th control step's state of a
     closed-loop run: its solve time without paying for a whole cold closed loop."""
-    from ..model import STATE_NAMES
-    from ..nmpc import NMPCController
+    from ..control.nmpc import NMPCController
+    from ..vehicle.model import STATE_NAMES
 
     ctrl = NMPCController(cfg, solver="ipopt", warm=False, params=params)
     df = sim.df
@@ -167,8 +172,8 @@ def state_count_section(quick: bool = False, duration: float | None = None,
 
 def run_bench(quick: bool = False, duration: float | None = None, full: bool = False,
               rounds: int | None = None) -> dict:  # fmt: skip
-    from ..nmpc import NMPCConfig, NMPCController
-    from ..parameters import load_params
+    from ..control.nmpc import NMPCConfig, NMPCController
+    from ..vehicle.parameters import load_params
 
     t_start = time.perf_counter()
     params = load_params()
@@ -301,12 +306,12 @@ def format_state_count(c: dict) -> str:
 
 
 def run_peers(args) -> int:
-    """``--peers``: energympc's RTI and acados's side by side (energympc.peers)."""
+    """``--peers``: energympc's RTI and acados's side by side (energympc.bench.acados)."""
     import sys
 
-    from ..nmpc import NMPCConfig
-    from ..parameters import load_params
-    from ..peers import PeerUnavailable, format_peer_table, run_peer_bench
+    from ..bench.acados import PeerUnavailable, format_peer_table, run_peer_bench
+    from ..control.nmpc import NMPCConfig
+    from ..vehicle.parameters import load_params
 
     x0, ref = benchmark_case()
     T = args.duration or (0.5 if args.quick else 3.0)
@@ -324,7 +329,7 @@ def run(args) -> int:
     if args.peers:
         return run_peers(args)
     if args.emit_c:
-        from ..outputs import check_output_dir
+        from ..report.outputs import check_output_dir
         from ..solvers.embedded import export_c
 
         check_output_dir(args.emit_c, "--emit-c")

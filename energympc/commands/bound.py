@@ -46,9 +46,9 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from ..manoeuvres import get_manoeuvre
-    from ..parameters import load_params
+    from ..simulation.manoeuvres import get_manoeuvre
     from ..studies.bound import problem_for_manoeuvre, solve_bound
+    from ..vehicle.parameters import load_params
 
     params = with_initial_soc(load_params(args.params), args.initial_soc)
     man = get_manoeuvre(args.manoeuvre, args.manoeuvres)

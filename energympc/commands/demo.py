@@ -37,12 +37,12 @@ def run(args) -> int:
     from ..identification.current import fit_current, shipped_bench_csv
     from ..identification.paramfile import updated, write_params
     from ..io.atomic import write_json
-    from ..manoeuvres import get_manoeuvre
-    from ..outputs import check_output_dir
-    from ..parameters import load_params
+    from ..report.outputs import check_output_dir
+    from ..simulation.manoeuvres import get_manoeuvre
     from ..studies.executors import parse_executor
     from ..studies.pareto import StudySpec, bound_comparison, json_points, run_study, solver_name
     from ..studies.report import write_outputs
+    from ..vehicle.parameters import load_params
 
     t0 = time.perf_counter()
     parse_executor(args.executor)

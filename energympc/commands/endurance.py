@@ -20,12 +20,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from ..parameters import load_params
-    from ..studies.endurance import (
-        cruise_endurance,
-        hover_endurance,
-        simulated_hover_endurance,
-    )
+    from ..studies.endurance import cruise_endurance, hover_endurance, simulated_hover_endurance
+    from ..vehicle.parameters import load_params
 
     params = load_params(args.params)
     soc, res = args.initial_soc, args.reserve

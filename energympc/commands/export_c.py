@@ -18,8 +18,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ..parameters import load_constraints, load_params
-    from ..solvers.export import export_project
+    from ..bench.export import export_project
+    from ..vehicle.parameters import load_constraints, load_params
 
     params = load_params(args.params)
     constraints = load_constraints(args.constraints) if args.constraints else None

@@ -109,7 +109,7 @@ def run(args) -> int:
     from ..identification.current import fit_current
     from ..identification.paramfile import base_params, updated, write_params
     from ..identification.report import current_lines_from_dict, write_current_report
-    from ..outputs import check_output_dir, check_output_file
+    from ..report.outputs import check_output_dir, check_output_file
     from ._common import print_json
 
     try:

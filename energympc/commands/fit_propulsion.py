@@ -67,7 +67,7 @@ def run(args) -> int:
 
     if args.esc_range[1] <= args.esc_range[0]:
         raise InputError(f"--esc-range: expected LO < HI, got {args.esc_range}")
-    from ..outputs import check_output_dir, check_output_file
+    from ..report.outputs import check_output_dir, check_output_file
 
     if args.out:  # outputs checked before the fit runs (nothing created by the check)
         check_output_dir(args.out, "--out")

@@ -28,8 +28,8 @@ def run(args) -> int:
     from ..identification.paramfile import base_params, updated, write_params
     from ..identification.pipeline import identify
     from ..identification.report import summary_lines, write_report
-    from ..outputs import check_output_dir, check_output_file
-    from ..parameters import load_params
+    from ..report.outputs import check_output_dir, check_output_file
+    from ..vehicle.parameters import load_params
     from ._common import print_json
 
     if args.out:

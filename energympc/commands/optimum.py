@@ -23,9 +23,9 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from ..errors import InputError
-    from ..manoeuvres import get_manoeuvre
-    from ..parameters import load_params
+    from ..simulation.manoeuvres import get_manoeuvre
     from ..studies.optimum import optimum_for_manoeuvre, summary
+    from ..vehicle.parameters import load_params
 
     if not 2 <= args.nodes <= 1000:  # (an IPOPT NLP of more intervals would not fit anyway)
         raise InputError(f"--nodes: expected an integer in [2, 1000], got {args.nodes}")

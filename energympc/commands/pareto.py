@@ -54,7 +54,7 @@ def add_arguments(p) -> None:
 
 
 def load_sweep(path: str) -> dict:
-    from ..parameters import read_yaml
+    from ..vehicle.parameters import read_yaml
 
     data = read_yaml(path)
     if not isinstance(data, dict):
@@ -109,8 +109,8 @@ def build_specs(args):
 
 
 def run(args) -> int:
-    from ..manoeuvres import get_manoeuvre
-    from ..outputs import check_output_dir
+    from ..report.outputs import check_output_dir
+    from ..simulation.manoeuvres import get_manoeuvre
     from ..studies.executors import parse_executor
     from ..studies.pareto import (
         bound_comparison,
@@ -125,7 +125,7 @@ def run(args) -> int:
     parse_executor(args.executor)
     for s in specs:  # every input checked before anything is written
         get_manoeuvre(s.manoeuvre, s.manoeuvres_file)
-    from ..parameters import load_params
+    from ..vehicle.parameters import load_params
 
     params = with_initial_soc(load_params(args.params), args.initial_soc)
     out = check_output_dir(args.out, "--out")

@@ -92,8 +92,8 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from ..io.atomic import write_csv, write_json
-    from ..manoeuvres import get_manoeuvre
-    from ..outputs import check_output_dir
+    from ..report.outputs import check_output_dir
+    from ..simulation.manoeuvres import get_manoeuvre
     from ..studies.executors import parse_executor, run_tasks
     from ..studies.robustness import SETTINGS, default_tasks, run_case, summarise
     from ..studies.store import ResultStore, check_study_id

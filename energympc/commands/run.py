@@ -181,15 +181,14 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     import time
 
-    from .. import faults
-    from ..controllers.builders import build_nmpc, build_supervised
+    from ..control.reference import read_reference_csv
+    from ..control.tuning import normalised_tuning
     from ..limits import check_run_size
-    from ..outputs import check_output_dir
-    from ..parameters import load_constraints, load_params
-    from ..reference import read_reference_csv
-    from ..simulation import simulate
+    from ..report.outputs import check_output_dir
+    from ..simulation import faults, simulate
     from ..supervisor import SupervisorConfig
-    from ..tuning import normalised_tuning
+    from ..supervisor.build import build_nmpc, build_supervised
+    from ..vehicle.parameters import load_constraints, load_params
 
     # ---- validate everything before running or writing -----------------------------------
     params = load_params(args.params)
@@ -208,7 +207,7 @@ def run(args) -> int:
         wind = None
         tol = 0.3
     else:
-        from ..manoeuvres import get_manoeuvre
+        from ..simulation.manoeuvres import get_manoeuvre
 
         man = get_manoeuvre(args.manoeuvre or "pitch_recovery", args.manoeuvres)
         name, reference, x0 = man.id, man.reference(), man.x0(params)
@@ -249,7 +248,7 @@ def run(args) -> int:
         integral_gain_per_s=args.integral_gain,
     )
     if args.no_supervisor:
-        from ..delay import DelayCompensated
+        from ..control.delay import DelayCompensated
 
         controller = primary
         if not args.no_delay_compensation:
@@ -327,8 +326,8 @@ def run(args) -> int:
     )
     write_json(out_dir / "metrics.json", summary)
     if not args.no_report:
-        from ..plots import save_run_plots
-        from ..report_html import write_report
+        from ..report.html import write_report
+        from ..report.plots import save_run_plots
 
         save_run_plots(res, out_dir, plant_params.battery["capacity_ah"], title=name)
         meta = {
@@ -416,7 +415,7 @@ def summarise_run(res, controller, cfg, duration: float) -> dict:
         m["solve_ms_median"] = float(np.median(solve))
         m["solve_ms_p99"] = float(np.percentile(solve, 99))
         m["solve_ms_max"] = float(np.max(solve))
-    # the NMPC's battery limits (energympc.nmpc): the limits, how often the throttle bound they
+    # the NMPC's battery limits (energympc.control.nmpc): the limits, how often the throttle bound they
     # set was below full throttle, and the largest shortfall (non-zero: not even idle met them)
     ncfg = getattr(controller, "primary", controller)
     ncfg = getattr(getattr(ncfg, "inner", ncfg), "cfg", None)

@@ -24,7 +24,7 @@ HELP = "closed-loop simulation of a manoeuvre (tracking, current, SOC, energy)"
 
 
 def add_arguments(p) -> None:
-    from ..controllers import available
+    from ..simulation.registry import available
 
     p.add_argument(
         "--manoeuvre",
@@ -68,12 +68,12 @@ def _finite_or_none(d: dict) -> dict:
 def run(args) -> int:
     import numpy as np
 
-    from ..controllers import make_controller
     from ..limits import check_run_size
-    from ..manoeuvres import get_manoeuvre
-    from ..outputs import check_output_dir
-    from ..parameters import load_constraints, load_params
+    from ..report.outputs import check_output_dir
     from ..simulation import simulate
+    from ..simulation.manoeuvres import get_manoeuvre
+    from ..simulation.registry import make_controller
+    from ..vehicle.parameters import load_constraints, load_params
 
     # Validate everything before running (and before writing anything).
     out_dir = check_output_dir(args.out, "--out") if args.out else None
@@ -119,7 +119,7 @@ def run(args) -> int:
 
     if out_dir is not None:
         from ..io.atomic import write_csv, write_json
-        from ..plots import save_run_plots
+        from ..report.plots import save_run_plots
 
         write_csv(out_dir / "run.csv", res.df)
         write_csv(out_dir / "controls.csv", res.controls)

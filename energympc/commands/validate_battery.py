@@ -39,8 +39,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ..parameters import load_params
     from ..validation.pybamm_reference import PROFILES, validate_against_pybamm
+    from ..vehicle.parameters import load_params
     from ._common import print_json
 
     params = load_params(args.params) if args.params else load_params()

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..battery.prior import thrust_magnitude_n
 from ..errors import InputError
-from ..parameters import Params, load_constraints, load_params
+from ..vehicle.parameters import Params, load_constraints, load_params
+from ..vehicle.prior import thrust_magnitude_n
 from .fits import r2_rmse
 
 GRID = 101

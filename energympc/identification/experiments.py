@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
-from ..parameters import read_yaml
+from ..vehicle.parameters import read_yaml
 
 KINDS = ("thrust", "diff_torque", "vectoring", "gimbal", "inertia", "delay", "bias", "current")
 COMMON = {"kind", "recordings", "no_load", "bias", "mass_kg", "rate_hz", "settle_s", "tail_s",

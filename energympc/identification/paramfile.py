@@ -1,5 +1,5 @@
 """Writing identified coefficients into a parameter file: keep the other keys, validate with
-:class:`~energympc.parameters.Params` before writing, write atomically."""
+:class:`~energympc.vehicle.parameters.Params` before writing, write atomically."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import yaml
 
 from ..io.atomic import write_text
-from ..parameters import Params, load_params
+from ..vehicle.parameters import Params, load_params
 
 
 def base_params(path: str | Path | None) -> tuple[Params, bool]:

@@ -15,7 +15,7 @@ import pandas as pd
 from ..errors import InputError
 from ..io.csv_reader import find_column, numeric_column, read_raw_csv
 from ..io.readers import read_recording
-from ..parameters import Params, load_params
+from ..vehicle.parameters import Params, load_params
 from . import preprocess as pp
 from .delay import estimate_delay
 from .experiments import Experiment, load_experiment

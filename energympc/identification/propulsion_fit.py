@@ -45,7 +45,7 @@ COLLAPSE = 0.8  # a supply below 80 % of the median: current limit / collapse, e
 def propulsion_functions(power_order: int = 3):
     """CasADi functions of the map, composed from the battery package's propulsion equations
     (:func:`energympc.battery.propulsion.effective_throttle`, ``bench_power_w``) and the model's
-    eq. 7 (:func:`energympc.model.thrust_magnitude`):
+    eq. 7 (:func:`energympc.vehicle.model.thrust_magnitude`):
 
     - ``dF_eff(dF, V, V_ref, gamma)``
     - ``thrust_n(dF, V, V_ref, gamma, c)``: thrust magnitude [N] for eq. 7 coefficients
@@ -55,7 +55,7 @@ def propulsion_functions(power_order: int = 3):
     import casadi as ca
 
     from ..battery.propulsion import bench_power_w, effective_throttle
-    from ..model import NP, PI, thrust_magnitude
+    from ..vehicle.model import NP, PI, thrust_magnitude
 
     dF, v, v_ref, gamma = (ca.SX.sym(n) for n in ("dF", "v", "v_ref", "gamma"))
     c = ca.SX.sym("c", 3)

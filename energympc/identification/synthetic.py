@@ -1,7 +1,7 @@
 """Synthetic twin of the report's identification bench (2.2) and of the current probe (6.1).
 
 SYNTHETIC DATA, generated from a parameter file: the physics of the bench is the model of
-:mod:`energympc.model` (``get_model().wrench_bench`` and ``.current_bench``: a stiff bench supply at
+:mod:`energympc.vehicle.model` (``get_model().wrench_bench`` and ``.current_bench``: a stiff bench supply at
 ``propulsion.v_ref_v``, where eq. 7-8 and the current curve hold as identified;
 ``gimbal_angles``); nothing here restates the vehicle equations. What this module adds is the
 *bench*, with these documented assumptions (:data:`BENCH`):
@@ -40,8 +40,8 @@ import numpy as np
 import pandas as pd
 from scipy.signal import lfilter
 
-from ..model import get_model, gimbal_angles, param_vector
-from ..parameters import Params, load_params
+from ..vehicle.model import get_model, gimbal_angles, param_vector
+from ..vehicle.parameters import Params, load_params
 from .fits import bifilar_period, polyfit
 
 BENCH = {

@@ -27,7 +27,6 @@ What real exports contain, handled without editing the file (each with a warning
 
 from __future__ import annotations
 
-import csv
 import re
 from pathlib import Path
 
@@ -35,140 +34,15 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
-from .csv_reader import check_time, convert, find_column, norm_name, normalise_spec, read_text
+from .csv_reader import check_time, convert, find_column, norm_name, normalise_spec
+from .esc import DSHOT_MAX, DSHOT_MIN, dshot_to_throttle
+from .table import read_table
 from .tyto import find_header, map_tyto
 
-DSHOT_MIN, DSHOT_MAX = 48, 2047  # DShot throttle values; 1-47 are special commands, 0 = stop
-PWM_FLOOR_US = 800.0  # no PWM ESC is driven below this: lower values are not pulses
 SUPPLY_DROP = 0.01  # voltage below the source line, relative to V0, that marks a collapse
 TARE_SIGMAS = 3.0
 TARE_MIN_SAMPLES = 5
 TARE_REL = 0.002  # offsets below 0.2 % of the channel's full scale are left alone
-
-
-def dshot_to_throttle(v: np.ndarray, src, col: str) -> tuple[np.ndarray, int]:
-    """DShot value -> throttle in [0, 1]; returns also the number of stop/command values."""
-    v = np.asarray(v, float)
-    bad = (v < 0) | (v > DSHOT_MAX) | (np.abs(v - np.round(v)) > 1e-6)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(
-            f"{src}: column '{col}' row {i + 1}: {v[i]:g} is not a DShot value (integers "
-            f"0-{DSHOT_MAX}); for PWM pulses use --esc-protocol pwm and --esc-range LO HI"
-        )
-    stop = v < DSHOT_MIN
-    thr = np.where(stop, 0.0, (v - DSHOT_MIN) / (DSHOT_MAX - DSHOT_MIN))
-    return thr, int(stop.sum())
-
-
-def esc_protocol_of(values: np.ndarray, unit: str, protocol: str, col: str, warnings) -> str:
-    """'pwm' or 'dshot' for an ESC command column (see module docstring)."""
-    if protocol in ("pwm", "dshot"):
-        return protocol
-    if unit:  # a unit (us) says PWM
-        return "pwm"
-    v = values[np.isfinite(values)]
-    ints = len(v) and np.all(np.abs(v - np.round(v)) < 1e-6)
-    if ints and v.min() >= 0 and v.max() <= DSHOT_MAX and v.min() < PWM_FLOOR_US:
-        warnings.append(
-            f"'{col}' has no unit and values {v.min():g}-{v.max():g}: read as DShot commands "
-            f"(0-{DSHOT_MAX}; below {DSHOT_MIN} = stopped); force with --esc-protocol"
-        )
-        return "dshot"
-    warnings.append(
-        f"'{col}' has no unit: read as PWM pulses in us (values {v.min():g}-{v.max():g}); "
-        "use --esc-protocol dshot if they are DShot commands"
-    )
-    return "pwm"
-
-
-# --------------------------------------------------------------------------------------------
-def _delimiter(line: str) -> str | None:
-    for d in (",", "\t", ";"):
-        if d in line:
-            return d
-    return None  # whitespace
-
-
-def _split_line(line: str, delim: str | None) -> list[str]:
-    if delim is None:
-        return line.split()
-    return [c.strip() for c in next(csv.reader([line], delimiter=delim))]
-
-
-def _blocks(lines: list[str]) -> list[list[tuple[int, str]]]:
-    """Data lines grouped by blank-line separation, with their 1-based file line numbers."""
-    blocks, cur = [], []
-    for i, ln in lines:
-        if not ln.strip():
-            if cur:
-                blocks.append(cur)
-                cur = []
-            continue
-        cur.append((i, ln))
-    if cur:
-        blocks.append(cur)
-    return blocks
-
-
-def read_table(path, *, no_header: bool = False, tyto: bool | None = None):
-    """All cells as strings, a ``sweep`` number per row and the file line of each row.
-
-    Returns (raw DataFrame, header or None, delimiter). Comment lines ('#') are dropped, a
-    repeated header line is skipped, blank lines separate sweeps.
-    """
-    p = Path(path)
-    text = read_text(p)
-    lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())]
-    lines = [(i, ln) for i, ln in lines if not ln.lstrip().startswith("#")]
-    nonblank = [(i, ln) for i, ln in lines if ln.strip()]
-    if not nonblank:
-        raise InputError(f"{p}: file is empty (expected a header row and data rows)")
-    header = None
-    if no_header:
-        body = lines
-        delim = _delimiter(nonblank[0][1])
-    else:
-        h = find_header([ln for _, ln in nonblank]) if tyto is not False else None
-        h = 0 if h is None else h
-        hline_no, header = nonblank[h]
-        delim = _delimiter(header)
-        body = [(i, ln) for i, ln in lines if i > hline_no]
-    blocks = _blocks(body)
-    hkey = norm_name(header) if header else None
-    rows, sweeps, line_no = [], [], []
-    for k, blk in enumerate(blocks):
-        blk = [(i, ln) for i, ln in blk if hkey is None or norm_name(ln) != hkey]
-        for i, ln in blk:
-            rows.append(_split_line(ln, delim))
-            sweeps.append(k + 1)
-            line_no.append(i)
-    if not rows:
-        raise InputError(f"{p}: no data rows" + (" after the header" if header else ""))
-    if header is not None:
-        names = _split_line(header, delim)
-        if delim == "," and names and names[-1] == "":  # trailing comma on every line
-            names = names[:-1]
-    else:
-        names = [str(j + 1) for j in range(max(len(r) for r in rows))]
-    width = len(names)
-    fixed = []
-    for r, i in zip(rows, line_no, strict=True):
-        if len(r) > width and all(c == "" for c in r[width:]):
-            r = r[:width]
-        if len(r) > width:
-            raise InputError(f"{p}: line {i}: {len(r)} cells, the header has {width}")
-        fixed.append(r + [""] * (width - len(r)))
-    # duplicate header names get pandas-like suffixes so that each stays addressable
-    seen: dict[str, int] = {}
-    uniq = []
-    for n in names:
-        seen[n] = seen.get(n, -1) + 1
-        uniq.append(n if seen[n] == 0 else f"{n}.{seen[n]}")
-    raw = pd.DataFrame(fixed, columns=uniq, dtype=str)
-    raw.attrs["sweep"] = np.asarray(sweeps)
-    raw.attrs["line"] = np.asarray(line_no)
-    return raw, header, delim
 
 
 def _drop_blank_commands(raw: pd.DataFrame, col: str, src, warnings) -> pd.DataFrame:
@@ -257,7 +131,9 @@ def read_bench(
     if no_header and not columns:
         raise InputError(f"{p}: --no-header needs --map NAME=INDEX[:UNIT] for each channel")
     warnings: list[str] = []
-    raw, header, _ = read_table(p, no_header=no_header, tyto=None if not columns else False)
+    raw, header, _ = read_table(
+        p, no_header=no_header, find_header=None if columns else find_header
+    )
     if columns:
         out, raw = _map_generic(raw, columns, p, esc_range_us, esc_protocol, no_header, warnings)
         df = pd.DataFrame(out)

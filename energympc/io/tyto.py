@@ -28,6 +28,8 @@ from .csv_reader import (
     numeric_column,
     read_text,
 )
+from .esc import dshot_to_throttle, esc_protocol_of
+from .table import read_table
 
 _UNIT_RE = re.compile(r"^(?P<name>.*?)\s*\((?P<unit>[^()]*)\)\s*$")
 # canonical channel -> (name prefix as normalised by norm_name, allowed units)
@@ -78,8 +80,6 @@ def read_tyto(
     DShot values, see :mod:`.bench`). Blank lines and repeated headers are skipped; for the
     tolerant reader (blank commands, sweeps, tare, supply limit) use :func:`.bench.read_bench`.
     """
-    from .bench import read_table
-
     p = Path(path)
     text = read_text(p)
     if not text.strip():
@@ -89,7 +89,7 @@ def read_tyto(
             f"{p}: no Tyto/RCbenchmark header found (expected a row with 'Time (s)' and "
             "'ESC signal (µs)' or 'Thrust (...)' columns)"
         )
-    raw, _, _ = read_table(p)
+    raw, _, _ = read_table(p, find_header=find_header)
     warnings: list[str] = []
     df = map_tyto(raw, p, esc_range_us, esc_protocol, warnings)
     df.attrs["warnings"] = warnings
@@ -98,8 +98,6 @@ def read_tyto(
 
 def map_tyto(raw: pd.DataFrame, p, esc_range_us, esc_protocol: str, warnings: list):
     """Tyto/RCbenchmark columns (strings) -> canonical SI channels."""
-    from .bench import dshot_to_throttle, esc_protocol_of
-
     out: dict[str, np.ndarray] = {}
     esc_cols = [c for c in raw.columns if _split(c)[0].startswith("esc")]
     thr_cols = [c for c in raw.columns if _split(c)[0] == "throttle"]

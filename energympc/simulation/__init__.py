@@ -13,7 +13,7 @@ One job per module:
 - :mod:`.loop`: :func:`simulate`, the scheduling of the closed loop.
 """
 
-from ..model import PI, param_vector
+from ..vehicle.model import PI, param_vector
 from .actuators import CommandSanitiser, DelayLine, release_latency_s
 from .config import RunConfig, prepare_run
 from .loop import simulate

@@ -1,6 +1,6 @@
 """The arguments of a closed-loop run, checked and resolved once (:func:`prepare_run`) for the
 Python loop (:func:`energympc.simulation.simulate`) and the compiled one
-(:func:`energympc.solvers.closed_loop.simulate_compiled`).
+(:func:`energympc.simulation.compiled.simulate_compiled`).
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..limits import check_run_size
-from ..model import NU, NX, hover_trim
-from ..model import param_vector as _param_vector
-from ..parameters import Params, load_constraints, load_params
+from ..vehicle.model import NU, NX, hover_trim
+from ..vehicle.model import param_vector as _param_vector
+from ..vehicle.parameters import Params, load_constraints, load_params
 from .plant import initial_state
 
 

@@ -15,9 +15,9 @@ from collections.abc import Callable
 import numpy as np
 import pandas as pd
 
-from ..controllers import Controller
-from ..parameters import Params
-from ..reference import Reference
+from ..control.protocol import Controller
+from ..control.reference import Reference
+from ..vehicle.parameters import Params
 from .actuators import CommandSanitiser, DelayLine, release_latency_s
 from .config import prepare_run
 from .plant import Plant

@@ -1,4 +1,4 @@
-"""The simulated plant (report 4): the one model of :mod:`energympc.model` stepped with RK4 on
+"""The simulated plant (report 4): the one model of :mod:`energympc.vehicle.model` stepped with RK4 on
 the plant's (possibly perturbed) parameters in a given wind, with ground contact at z = 0 (NED).
 
 :class:`Plant` advances the state over sub-intervals of constant input and integrates the pack's
@@ -9,29 +9,11 @@ applies ground contact after each plant step.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
-import casadi as ca
 import numpy as np
 
-from ..model import ISOC, NP, NU, NW, NX, get_model
-from ..model import param_vector as _param_vector
-from ..parameters import Params
-
-
-@lru_cache(maxsize=1)
-def plant_function() -> ca.Function:
-    """``(x, u, p, wind, dt) -> (x_next, current [A], terminal voltage [V], losses [W])``: one
-    call per sub-interval (``dt = 0`` gives the outputs at ``x``). Also exported to C
-    (:func:`energympc.solvers.export.plant_function`)."""
-    m = get_model()
-    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
-    p, w, dt = ca.SX.sym("p", NP), ca.SX.sym("w", NW), ca.SX.sym("dt")
-    return ca.Function(
-        "plant",
-        [x, u, p, w, dt],
-        [m.step(x, u, p, w, dt), m.current(x, u, p), m.voltage(x, u, p), m.loss(x, u, p)],
-    )
+from ..vehicle.model import ISOC, NX, plant_function
+from ..vehicle.model import param_vector as _param_vector
+from ..vehicle.parameters import Params
 
 
 def initial_state(params: Params, position_m=(0.0, 0.0, -1.0), q=(1.0, 0.0, 0.0, 0.0),

@@ -1,6 +1,6 @@
 """What a closed-loop run records: one row per plant step (:class:`PlantRecord`), one per
 control step (:func:`control_row`), and the unexpected exceptions the controller caught
-(:class:`ExceptionLog`). The compiled closed loop (:mod:`energympc.solvers.closed_loop`) fills
+(:class:`ExceptionLog`). The compiled closed loop (:mod:`energympc.simulation.compiled`) fills
 the same rows from C.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import INPUT_NAMES, NU, NX
+from ..vehicle.model import INPUT_NAMES, NU, NX
 
 
 def control_row(t_s, u_cmd, *, status, solve_ms, wall_ms, iterations, cost, sanitised, mode,

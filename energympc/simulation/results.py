@@ -10,9 +10,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .. import quaternion as quat
-from ..model import INPUT_NAMES, STATE_NAMES
-from ..parameters import Params
+from ..vehicle import quaternion as quat
+from ..vehicle.model import INPUT_NAMES, STATE_NAMES
+from ..vehicle.parameters import Params
 
 
 @dataclass

@@ -1,5 +1,5 @@
 /* closed_loop.c - the closed loop of energympc/simulation.py in C: the plant (the CasADi-
- * generated RK4 step ``ems_plant`` of energympc.model) at 1/dt, the NMPC (ems_step) every
+ * generated RK4 step ``ems_plant`` of energympc.vehicle.model) at 1/dt, the NMPC (ems_step) every
  * ``ratio`` plant steps, each command applied ``delay_s`` after it was computed (a plant step
  * containing a switching instant is split there: the delay is exact), ground contact at z = 0
  * (NED), the quaternion renormalised after every plant step. Commands are sanitised like the

@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import codegen
 from ..ocp import BIG, NU, MultipleShootingOCP, NMPCConfig, soft_constraint_bounds
-from . import export as _export
+from . import codegen
+from . import library as _library
 
-STATUS = _export.STATUS  # the C status codes of energympc_nmpc.h, by name
+STATUS = _library.STATUS  # the C status codes of energympc_nmpc.h, by name
 _DP = ctypes.POINTER(ctypes.c_double)
 _IP = ctypes.POINTER(ctypes.c_int)
 
@@ -33,7 +33,7 @@ _IP = ctypes.POINTER(ctypes.c_int)
 def solver_source(ocp: MultipleShootingOCP) -> str:
     """The complete C translation unit: generated model functions, QP, RTI loop, closed loop
     (the amalgamation of what ``energympc export-c`` writes)."""
-    return _export.library_source(ocp)
+    return _library.library_source(ocp)
 
 
 def export_c(directory: str | Path, cfg: NMPCConfig | None = None) -> list[Path]:
@@ -56,7 +56,7 @@ class CompiledSQP:
 
     def __init__(self, ocp: MultipleShootingOCP):
         self.ocp = ocp
-        lib = ctypes.CDLL(str(_export.build_library(ocp)))
+        lib = ctypes.CDLL(str(_library.build_library(ocp)))
         lib.emsqp_create.restype = ctypes.c_void_p
         lib.emsqp_free.argtypes = [ctypes.c_void_p]
         lib.emsqp_linearize.argtypes = [ctypes.c_void_p, _DP, _DP, _DP]
@@ -143,8 +143,8 @@ class EmbeddedSolver:
         if self._hdyn is None:
             import casadi as ca
 
-            from .. import model as M
-            from ..ocp import _stage_symbols
+            from ..ocp.stage import _stage_symbols
+            from ..vehicle import model as M
 
             Ps, s, x, u, _, _, rate = _stage_symbols(self.ocp.layout, self.ocp.nx)
             lam = ca.SX.sym("lam", self.ocp.nx)
@@ -264,7 +264,7 @@ _LIBS: dict[str, ctypes.CDLL] = {}
 
 def load_library(ocp: MultipleShootingOCP) -> ctypes.CDLL:
     """The compiled RTI library of ``ocp`` (loaded once per process and path)."""
-    so = str(_export.build_library(ocp))
+    so = str(_library.build_library(ocp))
     lib = _LIBS.get(so)
     if lib is None:
         lib = ctypes.CDLL(so)

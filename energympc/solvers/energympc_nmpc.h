@@ -11,7 +11,7 @@
  *   H (1)            interval length h = horizon / N [s]
  *   XREF ((N+1)*13)  reference [v (3), omega (3), p (3), q (4)] per node, node after node
  *   Q (13), R (NU)   tracking weights; MAYER (1) terminal factor; U_S (NU) input offset
- *   P (EMS_NMODEL)   model parameters (energympc.model.PARAM_NAMES order)
+ *   P (EMS_NMODEL)   model parameters (energympc.vehicle.model.PARAM_NAMES order)
  *   WIND (3)         mean wind velocity [m/s, NED] of the model
  *   W_TRACK, W_ENERGY (1 each), MEASURE (3, one-hot: SOC %, mAh, Wh), TRACK_SCALE,
  *   ENERGY_SCALE (1 each): J = w_track J_track / track_scale + w_energy J_energy / energy_scale

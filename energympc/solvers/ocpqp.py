@@ -1,5 +1,5 @@
 """Python side of the general OCP-QP solver ``ocpqp.c``: a plain-data description of the QP
-(:class:`OCPQP`), the ctypes binding (compiled with :func:`energympc.codegen.compile_shared`,
+(:class:`OCPQP`), the ctypes binding (compiled with :func:`energympc.solvers.codegen.compile_shared`,
 cached by hash of the source) and :func:`solve`.
 
 The QP (stage k = 0..N, z_k = [x_k; u_k]; see ``ocpqp.h``)::
@@ -23,7 +23,7 @@ from importlib import resources
 
 import numpy as np
 
-from .. import codegen
+from . import codegen
 
 STATUS = {0: "ok", 1: "max_iter", 2: "infeasible", 3: "nonfinite",
           4: "factorization_failure", 5: "bad_dims"}  # fmt: skip

@@ -50,10 +50,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..battery.measures import MAH_PER_AS, current_at, hover_use, power_at, thrust_at
 from ..errors import InputError
-from ..model import PI, param_vector
-from ..parameters import Params, load_params
+from ..vehicle.model import PI, param_vector
+from ..vehicle.parameters import Params, load_params
+from .measures import MAH_PER_AS, current_at, hover_use, power_at, thrust_at
 
 
 @dataclass
@@ -312,7 +312,7 @@ def hover_floor(problem: BoundProblem, weight_n, mass_kg, delta_z_n, end_speed_m
 
 def problem_for_manoeuvre(man, params: Params) -> BoundProblem:
     """Translational start and target [m, NED], duration [s] and wind [m/s] of a manoeuvre
-    (``energympc.manoeuvres``), as a :class:`BoundProblem` for :func:`solve_bound`.
+    (``energympc.simulation.manoeuvres``), as a :class:`BoundProblem` for :func:`solve_bound`.
 
     Example::
 

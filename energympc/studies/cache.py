@@ -1,5 +1,5 @@
 """Results of deterministic, expensive computations (the open-loop optimum, the convex bound)
-cached like the compiled solver: in the user cache (:func:`energympc.codegen.cache_dir`),
+cached like the compiled solver: in the user cache (:func:`energympc.solvers.codegen.cache_dir`),
 keyed by a hash of their inputs and of the source files of the code that computes them, so a
 cached result is never reused by other code or other inputs. ``ENERGYMPC_CACHE`` moves it."""
 
@@ -19,7 +19,10 @@ def code_hash(relative_paths: list[str]) -> str:
     """SHA-256 over the package files (relative to ``energympc/``, globs allowed)."""
     h = hashlib.sha256()
     for rel in relative_paths:
-        for f in sorted(PKG.glob(rel)):
+        files = sorted(PKG.glob(rel))
+        if not files:  # a moved file would leave the key blind to the code it names
+            raise FileNotFoundError(f"code_hash: no file matches energympc/{rel}")
+        for f in files:
             h.update(f.read_bytes())
     return h.hexdigest()
 
@@ -29,8 +32,8 @@ def cached(kind: str, key_parts, code: list[str], compute: Callable[[], dict],
     """``compute()`` once per (inputs, code): stored as JSON under ``folder`` (default: the user
     cache's ``kind/``), ``arrays`` (keys holding numpy arrays) read back as arrays. ``folder=
     False`` computes without the cache. A damaged file is computed again and overwritten."""
-    from ..codegen import cache_dir
     from ..io.atomic import write_json
+    from ..solvers.codegen import cache_dir
 
     if folder is False:
         return compute()

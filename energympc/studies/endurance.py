@@ -5,7 +5,7 @@ cut-off of the loaded cell (``v_min_cell``, the pack's ``battery.v_min_cell_v``)
 
 Quasi-static estimate (:func:`hover_endurance`, :func:`cruise_endurance`): the vehicle holds a
 steady flight condition, the propulsion command is the exact inverse of the model for the thrust
-that condition needs at the present pack state (:func:`energympc.model.propulsion_commands`), and
+that condition needs at the present pack state (:func:`energympc.vehicle.model.propulsion_commands`), and
 the pack's own states (SOC, RC voltages) are integrated with the model's RK4 step while the
 rigid body is held. In steady level cruise at speed v the drag of the model,
 D = rho C_d A v^2 / 2, is balanced by tilting the thrust: T = sqrt((m g)^2 + D^2). The model has
@@ -23,8 +23,8 @@ import math
 import numpy as np
 
 from ..errors import InputError
-from ..model import IRC, ISOC, NX, PI, get_model, param_vector, propulsion_commands
-from ..parameters import Params
+from ..vehicle.model import IRC, ISOC, NX, PI, get_model, param_vector, propulsion_commands
+from ..vehicle.parameters import Params
 
 LIMITS = ("soc_reserve", "v_min_cell")
 
@@ -104,10 +104,10 @@ def cruise_endurance(params: Params, soc_pct: float, reserve_pct: float = 20.0,
 def simulated_hover_endurance(params: Params, soc_pct: float, reserve_pct: float = 20.0,
                               *, horizon_s: float | None = None) -> dict:  # fmt: skip
     """Hover time [s] of the full closed loop (PID) from ``soc_pct`` until a limit is crossed."""
-    from ..parameters import load_constraints
-    from ..pid import CascadedPID
-    from ..reference import SetPoint
+    from ..control.pid import CascadedPID
+    from ..control.reference import SetPoint
     from ..simulation import initial_state, simulate
+    from ..vehicle.parameters import load_constraints
 
     _check(params, soc_pct, reserve_pct)
     est = hover_endurance(params, soc_pct, reserve_pct)["hover_time_s"]

@@ -4,7 +4,7 @@ With perfect knowledge (nominal parameters, the manoeuvre's mean wind, the initi
 controller can fly the manoeuvre on less battery than the solution of
 
     min  E = integral V I dt                       (terminal energy [Wh], the pack's V and I)
-    s.t. x_{k+1} = RK4(f, x_k, u_k)                (energympc.model.dynamics: the full 16 states)
+    s.t. x_{k+1} = RK4(f, x_k, u_k)                (energympc.vehicle.model.dynamics: the full 16 states)
          x_0 = the manoeuvre's initial state at ``soc_pct``
          u_lo <= u_k <= u_hi,  p_z <= z_max        (input bounds, ground: constraints.yaml)
          |p_N - p_target| <= tolerance             (reached within the duration)
@@ -14,9 +14,9 @@ controller can fly the manoeuvre on less battery than the solution of
 a multiple-shooting NLP over ``nodes`` intervals of ``duration / nodes`` (input held over each
 interval, as a digital controller does), solved with IPOPT from several starts (hover held, a
 straight-line guess, a caller's trajectory such as a closed-loop run). The energy of an interval is
-the trapezoid of V I at its ends (the same rule as :func:`energympc.battery.measures.hover_use`, so
+the trapezoid of V I at its ends (the same rule as :func:`energympc.studies.measures.hover_use`, so
 a hover manoeuvre gives the hover energy). The dynamics, current and voltage are
-:func:`energympc.model.get_model`'s functions; nothing is retyped here.
+:func:`energympc.vehicle.model.get_model`'s functions; nothing is retyped here.
 
 A local NLP solver gives a feasible trajectory of the model, so the result is *achievable* (an
 upper bound on the true optimum); the convex relaxation of :mod:`energympc.studies.bound` gives the
@@ -32,10 +32,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .. import model as M
-from ..battery.measures import hover_use
 from ..errors import InputError
-from ..parameters import Params, load_constraints, load_params
+from ..vehicle import model as M
+from ..vehicle.parameters import Params, load_constraints, load_params
+from .measures import hover_use
 
 
 @dataclass

@@ -16,7 +16,7 @@ For one manoeuvre, a study
 
 Battery use is reported in total and *above hover* (total minus the hover trim's draw over the
 same time): hovering costs ~17 A whatever the controller does, so the total hides the part a
-controller can change (see :mod:`energympc.battery.measures`).
+controller can change (see :mod:`energympc.studies.measures`).
 
 Epsilon-constraint (method ``epsilon``): minimise tracking subject to the battery *power* at
 every node ``I(dF_k, 0) <= eps`` [A], i.e. ``eps`` is a cap on the pack current (the per-node
@@ -44,10 +44,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..battery.measures import MEASURES, run_use
 from ..errors import InputError
 from ..limits import check_run_size, check_task_count
 from . import front
+from .measures import MEASURES, run_use
 
 NMPC_MEASURE = {"charge": "charge_mah", "soc": "soc_pct", "energy": "energy_wh"}
 METHODS = ("weights", "epsilon")
@@ -133,7 +133,7 @@ def _numeric(x) -> bool:
 @lru_cache(maxsize=8)
 def _params(path: str | None, soc_pct: float | None = None):
     """Parameters of ``path`` with the initial SOC ``soc_pct`` (None: the file's)."""
-    from ..parameters import load_params
+    from ..vehicle.parameters import load_params
 
     params = load_params(path)
     if soc_pct is None:
@@ -143,7 +143,7 @@ def _params(path: str | None, soc_pct: float | None = None):
 
 @lru_cache(maxsize=8)
 def _manoeuvre(mid: str, path: str | None):
-    from ..manoeuvres import get_manoeuvre
+    from ..simulation.manoeuvres import get_manoeuvre
 
     return get_manoeuvre(mid, path)
 
@@ -167,10 +167,10 @@ def _controller(task: dict, params):
 
 def build_controller(task: dict, params):
     if task["controller"] == "pid":
-        from ..pid import CascadedPID
+        from ..control.pid import CascadedPID
 
         return CascadedPID(params)
-    from .. import nmpc
+    from ..control import nmpc
 
     cfg = nmpc.NMPCConfig.from_constraints(**task.get("nmpc", {}))
     return nmpc.NMPCController(cfg, params=params, solver=task.get("solver", "embedded"),
@@ -188,9 +188,9 @@ EPS_FLOOR_A = 2.0  # the last power cap is the hover current + this [A] (keeps a
 
 @lru_cache(maxsize=4)
 def _throttle_current_table(params_file: str | None, soc_pct: float | None = None):
-    """(I [A], dF) on a fine throttle grid from :func:`energympc.model.current` (dFdiff = 0),
+    """(I [A], dF) on a fine throttle grid from :func:`energympc.vehicle.model.current` (dFdiff = 0),
     rested pack at the initial SOC."""
-    from ..battery.measures import current_at
+    from .measures import current_at
 
     dF = np.linspace(0.0, 1.0, 20001)
     i_a = np.maximum.accumulate(current_at(_params(params_file, soc_pct), dF))
@@ -258,7 +258,7 @@ def simulate_point(task: dict, reference=None):
         _apply_tuning(ctrl, {**energy_tuning(task), "wind_mps": mean})
     run = simulate
     if compiled_loop() and task["controller"] == "nmpc":
-        from ..solvers.closed_loop import simulate_compiled, supports
+        from ..simulation.compiled import simulate_compiled, supports
 
         run = simulate_compiled if supports(ctrl) else simulate
     res = run(
@@ -271,7 +271,7 @@ def simulate_point(task: dict, reference=None):
 
 def compiled_loop() -> bool:
     """Closed loops of the plain embedded RTI run in C (plant + controller, one call per run:
-    :mod:`energympc.solvers.closed_loop`); ``ENERGYMPC_PYTHON_LOOP=1`` runs them in the
+    :mod:`energympc.simulation.compiled`); ``ENERGYMPC_PYTHON_LOOP=1`` runs them in the
     Python simulator instead (the same C controller, the plant stepped from Python)."""
     import os
 
@@ -308,7 +308,7 @@ def run_point(task: dict) -> dict:
         "reached": reached,
     }
     if task["controller"] == "nmpc":
-        from ..nmpc import closed_loop_cost
+        from ..control.nmpc import closed_loop_cost
 
         row["tracking_cost"] = closed_loop_cost(res.df, ref, ctrl.cfg)
         row.update(horizon_costs(res.steps, ref, ctrl))
@@ -318,7 +318,7 @@ def run_point(task: dict) -> dict:
 def horizon_costs(steps: list[dict], ref, ctrl) -> dict:
     """Mean over the run's control steps of the plan's horizon tracking cost J_track (eq. 16,
     unweighted) and battery use in the controller's measure (the OCP's own definitions, see
-    :meth:`energympc.nmpc.NMPCController.plan_cost_terms`): the utopia/nadir values of the
+    :meth:`energympc.control.nmpc.NMPCController.plan_cost_terms`): the utopia/nadir values of the
     scales."""
     jt, je = [], []
     for s in steps:
@@ -356,8 +356,8 @@ ABOVE_HOVER_MIN = 0.005  # above-hover savings are reported when the baseline's 
 def provisional_scales(track_row: dict, spec: StudySpec, params) -> dict:
     """Scales for the energy-heavy anchor, from the tracking-only run alone: its horizon
     tracking cost, and its horizon battery use *above hover* (the part that can change)."""
-    from ..battery.measures import hover_use
     from ..ocp import NMPCConfig
+    from .measures import hover_use
 
     horizon_s = NMPCConfig.from_constraints(**spec.nmpc).horizon_s
     hov = hover_use(params, horizon_s)[MEASURES[spec.measure]]
@@ -505,7 +505,7 @@ def _sweep(spec: StudySpec, base: dict, params, common: dict):
 def epsilon_value(i: int, n: int, track_row: dict, params) -> float | None:
     """Power cap [A] of point ``i`` of ``n``: none for i = 0 (tracking only), then equal steps
     from the tracking-only run's peak current down to the hover current + EPS_FLOOR_A."""
-    from ..battery.measures import hover_use
+    from .measures import hover_use
 
     if i == 0:
         return None
@@ -703,7 +703,7 @@ def optimum_comparison(spec: StudySpec, df: pd.DataFrame, params, *, nodes: int 
     ``best_above_hover_ratio = (E_best - E_hover) / (E_opt - E_hover)`` for the lowest-energy
     run that reaches the target, ``knee_above_hover_ratio`` the same for the knee (None when the
     optimum is not above hover: then the ratio has no meaning, ``ratio_note`` says why)."""
-    from ..battery.measures import hover_use
+    from .measures import hover_use
     from .optimum import summary
 
     man = _manoeuvre(spec.manoeuvre, spec.manoeuvres_file)
@@ -761,10 +761,10 @@ def optimum_comparison(spec: StudySpec, df: pd.DataFrame, params, *, nodes: int 
 
 def optimal_path_point(spec: StudySpec, opt: dict, man) -> dict:
     """One closed-loop run: the study's NMPC with tracking-only weights, its reference the
-    open-loop optimum's trajectory (:class:`energympc.reference.Trajectory`), same plant, wind
+    open-loop optimum's trajectory (:class:`energympc.control.reference.Trajectory`), same plant, wind
     and initial state as the sweep. Energy and the reached flag are the run's; the tracking
     error is against the manoeuvre's own reference (what the sweep's points are measured by)."""
-    from ..reference import Trajectory
+    from ..control.reference import Trajectory
 
     task = {**_base_task(spec), "task_id": "optimal_path", "kind": "optimal_path",
             "weight": 0.0}  # fmt: skip
@@ -798,12 +798,12 @@ def optimal_path_point(spec: StudySpec, opt: dict, man) -> dict:
     }
 
 
-OPTIMUM_CODE = ["studies/optimum.py", "model.py", "parameters.py", "battery/*.py"]
-BOUND_CODE = ["studies/bound.py", "model.py", "parameters.py", "battery/*.py"]
+OPTIMUM_CODE = ["studies/optimum.py", "vehicle/model.py", "vehicle/parameters.py", "battery/*.py"]
+BOUND_CODE = ["studies/bound.py", "vehicle/model.py", "vehicle/parameters.py", "battery/*.py"]
 
 
 def _problem_key(man, params, *extra) -> list:
-    from ..parameters import load_constraints
+    from ..vehicle.parameters import load_constraints
 
     c = load_constraints()
     return [man.to_dict(), params.to_dict(), list(c.u_lower), list(c.u_upper), c.z_max_m, *extra]

@@ -3,7 +3,7 @@
 Each run draws, from its own seed, a mean wind of U(0, ``wind_max_mps``) from a uniform direction
 with gusts of std U(0, ``gust_max_mps``), and a plant whose mass is scaled by U(0.8, 1.2), inertia
 by U(0.7, 1.3), and every thrust, differential-thrust and gimbal coefficient by U(0.9, 1.1)
-independently (:meth:`energympc.mismatch.Mismatch.random`); the controller keeps the nominal
+independently (:meth:`energympc.vehicle.mismatch.Mismatch.random`); the controller keeps the nominal
 model. The *same* draws fly each setting (tracking-only, energy-aware), so their difference is
 the controller's. A run succeeds when the vehicle is airborne (never touched the ground), no state
 is NaN, and it ends within ``success_m`` of the reference.
@@ -40,7 +40,7 @@ def draw_case(seed: int, wind_max_mps=5.0, gust_max_mps=1.0, initial_soc=None) -
     """The disturbances of run ``seed`` (wind, gusts, mismatch factors, initial SOC): same for
     every setting. ``initial_soc``: None (the parameters'), a SOC [%] or a (lo, hi) range drawn
     uniformly from its own stream (so the other draws do not change with it)."""
-    from ..mismatch import Mismatch
+    from ..vehicle.mismatch import Mismatch
 
     rng = np.random.default_rng([seed, 20240])
     wind = {
@@ -93,13 +93,13 @@ def controller_key(task: dict) -> str:
 def _controller(task: dict, params, constraints):
     """One compiled NMPC per worker process and controller key (:func:`controller_key`); the
     simulator resets it at the start of every run."""
-    from ..controllers.builders import build_nmpc, build_supervised
     from ..supervisor import SupervisorConfig
+    from ..supervisor.build import build_nmpc, build_supervised
 
     key = controller_key(task)
     if key not in _CACHE:
-        from ..manoeuvres import get_manoeuvre
-        from ..tuning import normalised_tuning
+        from ..control.tuning import normalised_tuning
+        from ..simulation.manoeuvres import get_manoeuvre
 
         man = get_manoeuvre(task["manoeuvre"], task.get("manoeuvres_file"))
         nmpc = build_nmpc(params, constraints, solver=task.get("solver", "embedded"),
@@ -119,7 +119,7 @@ def _controller(task: dict, params, constraints):
                 ),
             )
         else:
-            from ..delay import DelayCompensated
+            from ..control.delay import DelayCompensated
 
             ctrl = DelayCompensated(nmpc, params, None, (constraints.u_lower, constraints.u_upper))
         _CACHE[key] = ctrl
@@ -129,10 +129,10 @@ def _controller(task: dict, params, constraints):
 def run_case(task: dict) -> dict:
     """One Monte Carlo run -> a row (units in the names)."""
     from ..limits import check_run_size
-    from ..manoeuvres import get_manoeuvre
-    from ..mismatch import Mismatch
-    from ..parameters import load_constraints, load_params
     from ..simulation import Wind, simulate
+    from ..simulation.manoeuvres import get_manoeuvre
+    from ..vehicle.mismatch import Mismatch
+    from ..vehicle.parameters import load_constraints, load_params
 
     params = load_params(task.get("params_file"))
     constraints = load_constraints(task.get("constraints_file"))

@@ -20,10 +20,10 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .. import quaternion as quat
 from ..battery import propulsion
-from ..codegen import compile_functions
-from ..model import (
+from ..solvers.codegen import compile_functions
+from ..vehicle import quaternion as quat
+from ..vehicle.model import (
     ISOC,
     NP,
     NX,
@@ -33,7 +33,7 @@ from ..model import (
     get_model,
     rk4,
 )
-from ..parameters import Params
+from ..vehicle.parameters import Params
 from .config import V_MARGIN_CELL_V, SupervisorConfig
 from .shaping import landing_time_s
 
@@ -230,7 +230,7 @@ class PlanCheck:
 @lru_cache(maxsize=8)
 def _voltage_map(n_rc: int, n: int) -> ca.Function:
     """The model's terminal voltage over the ``n`` nodes of a plan (compiled once per shape,
-    cached by :mod:`energympc.codegen`)."""
+    cached by :mod:`energympc.solvers.codegen`)."""
     m = get_model(n_rc).voltage.map(n)
     args = [m.mx_in(i) for i in range(3)]
     f = ca.Function(f"sup_plan_voltage_{n_rc}_{n}", args, m.call(args)).expand()
@@ -261,7 +261,7 @@ def _landing_parts() -> tuple[ca.Function, ca.Function]:
 
 @lru_cache(maxsize=1)
 def _landing_step() -> ca.Function:
-    """(active, xl, p, us, de, h) -> xl after one RK4 step (:func:`energympc.model.rk4`) of
+    """(active, xl, p, us, de, h) -> xl after one RK4 step (:func:`energympc.vehicle.model.rk4`) of
     length h [s] of the landing's rates (:func:`_landing_parts`) when active, else xl."""
     xl, p = ca.SX.sym("xl", NX), ca.SX.sym("p", NP)
     us, de, h = ca.SX.sym("us", 2), ca.SX.sym("de"), ca.SX.sym("h")
@@ -301,7 +301,7 @@ def landing_voltage_function() -> ca.Function:
 
 @lru_cache(maxsize=1)
 def _landing_voltage() -> ca.Function:
-    """:func:`landing_voltage_function`, compiled (cached by :mod:`energympc.codegen`)."""
+    """:func:`landing_voltage_function`, compiled (cached by :mod:`energympc.solvers.codegen`)."""
     f = landing_voltage_function()
     return compile_functions([f], f.name())[f.name()]
 

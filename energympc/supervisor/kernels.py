@@ -3,9 +3,9 @@ for <= 0.1 ms of the supervisor's own work a step; see ``energympc bench``).
 
 A Python call of a CasADi function costs ~50 us; the supervisor made some ten a period. Here
 the same equations (the model's ``step`` and ``voltage``, the landing prediction of
-:mod:`.checks`, the attitude measures of :mod:`energympc.quaternion` term for term) are merged
+:mod:`.checks`, the attitude measures of :mod:`energympc.vehicle.quaternion` term for term) are merged
 into two functions, each called once a period
-through :class:`energympc.fastcall.FastFunction` (ctypes on preallocated buffers):
+through :class:`energympc.solvers.fastcall.FastFunction` (ctypes on preallocated buffers):
 
 - before the primary's step, :func:`pre_function`: the delay-compensated state x_hat(t + d)
   the primary solves from, and the state it passes at the next measurement time t + T (kept
@@ -18,12 +18,12 @@ through :class:`energympc.fastcall.FastFunction` (ctypes on preallocated buffers
 
 Two calls, not one: the plan is the primary's answer to x_hat. The delay prediction reads the
 last commands from a ring the input history keeps in the call's own buffers
-(:class:`energympc.delay.Ring`) and makes its sub-steps itself
-(:func:`energympc.delay.ring_substeps`, padded with dt = 0): nothing is copied per period but
+(:class:`energympc.control.delay.Ring`) and makes its sub-steps itself
+(:func:`energympc.control.delay.ring_substeps`, padded with dt = 0): nothing is copied per period but
 the measurement and three times. A ring that does not reach back to t, an interval that needs
 more sub-steps, a plan of another shape or a non-finite estimate take the general path of the
 checks (same numbers, slower). The config's numbers are read when the calls are built.
-Compiled without FMA contraction (:data:`energympc.fastcall.FLAGS`), the calls give the CasADi
+Compiled without FMA contraction (:data:`energympc.solvers.fastcall.FLAGS`), the calls give the CasADi
 virtual machine's numbers bit for bit: the supervised flights (benchmark case, low SOC
 landings, injected faults) are the same as with the per-part CasADi calls.
 """
@@ -38,9 +38,15 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from ..delay import _EPS_S, DelayCompensator, propagate_expr, propagate_states, ring_substeps
-from ..fastcall import FastFunction
-from ..model import NP, NU, NX, NX_BASE, get_model
+from ..control.delay import (
+    _EPS_S,
+    DelayCompensator,
+    propagate_expr,
+    propagate_states,
+    ring_substeps,
+)
+from ..solvers.fastcall import FastFunction
+from ..vehicle.model import NP, NU, NX, NX_BASE, get_model
 from .checks import BatteryCheck, landing_voltage_expr
 from .config import SupervisorConfig
 from .shaping import landing_time_s
@@ -55,14 +61,14 @@ RING = 4
 
 
 def _unit_quaternion(x):
-    """x with its quaternion normalised (as :meth:`energympc.delay.DelayCompensator.propagate`)."""
+    """x with its quaternion normalised (as :meth:`energympc.control.delay.DelayCompensator.propagate`)."""
     q = x[9:13]
     return ca.vertcat(x[:9], q / ca.norm_2(q), x[13:])
 
 
 def jump_distances(x_meas, x_pred):
     """(|p_meas - p_pred| [m], |v_meas - v_pred| [m/s], rotation angle between the attitudes
-    [rad]: 2 acos |q_meas . q_pred|, as :func:`energympc.quaternion.angle_error_rad`)."""
+    [rad]: 2 acos |q_meas . q_pred|, as :func:`energympc.vehicle.quaternion.angle_error_rad`)."""
     dot = ca.fabs(ca.dot(x_meas[9:13], x_pred[9:13]))
     return ca.vertcat(
         ca.norm_2(x_meas[6:9] - x_pred[6:9]),
@@ -75,7 +81,7 @@ def jump_distances(x_meas, x_pred):
 def plan_envelope(nx: int, n: int) -> ca.Function:
     """X (nx, n) -> (highest NED z [m], largest tilt [rad]) over the nodes (columns) of a plan;
     the tilt is the angle between the body z axis and down, acos(1 - 2 (qx^2 + qy^2)), as
-    :func:`energympc.quaternion.tilt_rad`."""
+    :func:`energympc.vehicle.quaternion.tilt_rad`."""
     X = ca.SX.sym("X", nx, n)
     c = 1 - 2 * (X[10, :] ** 2 + X[11, :] ** 2)
     tilts = ca.acos(ca.fmin(ca.fmax(c, -1.0), 1.0))
@@ -89,9 +95,9 @@ def pre_function(ring: int = RING, per_piece: int = 3, segments: int = PRE_SEGME
     - x_pred: the state at the measurement's time from x_last (normalised; all DT_check = 0
       when x_last is that state already: the previous call's x_next);
     - x_hat: the state at times[1] = t + d from x_meas at times[0] = t under the commands of
-      the history's ring (ring_t, ring_u: :meth:`energympc.delay.InputHistory.track`), in
-      the sub-steps of :func:`energympc.delay.ring_substeps` of at most h (its quaternion
-      normalised by the caller, with numpy as :meth:`energympc.delay.DelayCompensator.propagate`:
+      the history's ring (ring_t, ring_u: :meth:`energympc.control.delay.InputHistory.track`), in
+      the sub-steps of :func:`energympc.control.delay.ring_substeps` of at most h (its quaternion
+      normalised by the caller, with numpy as :meth:`energympc.control.delay.DelayCompensator.propagate`:
       the same bits);
     - x_next: the state of that prediction at times[2] (the next period's measurement time;
       not normalised);

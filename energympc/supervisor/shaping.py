@@ -18,8 +18,8 @@ import math
 import casadi as ca
 import numpy as np
 
-from .. import quaternion as quat
-from ..reference import Reference, TimeSeries
+from ..control.reference import Reference, TimeSeries
+from ..vehicle import quaternion as quat
 from .config import SupervisorConfig
 
 

@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..delay import DelayCompensator
-from ..model import ISOC, NX, get_model, hover_trim
-from ..model import param_vector as _param_vector
-from ..parameters import Constraints, Params, load_constraints
-from ..reference import Reference
+from ..control.delay import DelayCompensator
+from ..control.reference import Reference
+from ..vehicle.model import ISOC, NX, get_model, hover_trim
+from ..vehicle.model import param_vector as _param_vector
+from ..vehicle.parameters import Constraints, Params, load_constraints
 from .checks import BatteryCheck, EstimateCheck, PlanCheck, PrimaryCheck
 from .config import CLOCKS, FALLBACK, LANDED, NMPC, PRIMARY_KEYS, Event, SupervisorConfig
 from .kernels import PlanNumbers, StepKernels
@@ -48,7 +48,7 @@ class _Primary:
 
 class Supervisor:
     """Controller wrapping ``primary`` (NMPC) and ``fallback`` (PID); see the package docstring.
-    Usually built by :func:`~energympc.controllers.build_supervised`. ``info["status"]`` of a
+    Usually built by :func:`~energympc.supervisor.build.build_supervised`. ``info["status"]`` of a
     step says what happened ("ok", or "fallback:<faults>" while the PID flies);
     ``info["supervisor_ms"]`` is the wall time [ms] of the supervisor's own work that step
     (checks, delay prediction, shaping, mode logic; not the primary's or the fallback's step);
@@ -312,7 +312,7 @@ class Supervisor:
 
     def _within_battery_limits(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The fallback's throttle held to the primary's battery limits (``v_min_cell_v``,
-        ``i_max_a`` of its config): the same throttle cap as the NMPC's (energympc.nmpc), at the
+        ``i_max_a`` of its config): the same throttle cap as the NMPC's (energympc.control.nmpc), at the
         present estimate. The PID knows nothing of the pack; without this a fallback late in a
         discharge could pull the cell voltage below the cut-off the NMPC was keeping."""
         cfg = getattr(self.primary, "cfg", None)

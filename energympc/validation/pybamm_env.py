@@ -39,7 +39,7 @@ def _base_python() -> str:
 
 def venv_path(requirement: str = PYBAMM_REQUIREMENT) -> Path:
     """``<cache>/pybamm-venv-<hash>``, the hash over requirement, interpreter and platform."""
-    from ..codegen import cache_dir
+    from ..solvers.codegen import cache_dir
 
     key = f"{requirement}|{sys.version_info[:2]}|{sys.platform}|{_base_python()}"
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]

@@ -77,10 +77,10 @@ class CurrentProfile:
 # ----------------------------------------------------------------------------------------------
 # Profiles from the closed-loop simulator
 def _simulated_current(params, manoeuvre: str, controller: str):
-    from ..controllers import make_controller
-    from ..manoeuvres import get_manoeuvre
-    from ..parameters import load_constraints
     from ..simulation import simulate
+    from ..simulation.manoeuvres import get_manoeuvre
+    from ..simulation.registry import make_controller
+    from ..vehicle.parameters import load_constraints
 
     m = get_manoeuvre(manoeuvre)
     ctrl = make_controller(controller, params, load_constraints(), delay_s=params.input_delay_s)
@@ -295,7 +295,7 @@ def validate_against_pybamm(
     ``bp``) and whose simulated vehicle draws the profiles ``which`` (or the given ``profiles``,
     a list of :class:`CurrentProfile`)."""
     from ..battery import BatteryParams
-    from ..parameters import load_params
+    from ..vehicle.parameters import load_params
     from .pybamm_env import venv_path
 
     if bp is None or profiles is None:

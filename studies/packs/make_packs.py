@@ -1,5 +1,5 @@
 """Writes studies/packs/tvc2_end_of_life.yaml: the shipped vehicle with its pack at end of life
-(SYNTHETIC, derived by energympc.battery.ageing.aged_params from energympc/data/tvc2.yaml: every
+(SYNTHETIC, derived by energympc.vehicle.ageing.aged_params from energympc/data/tvc2.yaml: every
 resistance doubled, capacity 80 %). Run from the repository root:
 
     python studies/packs/make_packs.py
@@ -9,13 +9,13 @@ from pathlib import Path
 
 import yaml
 
-from energympc.battery.ageing import aged_params
 from energympc.io.atomic import write_text
-from energympc.parameters import load_params
+from energympc.vehicle.ageing import aged_params
+from energympc.vehicle.parameters import load_params
 
 HEADER = (
     "# SYNTHETIC: the shipped tvc2.yaml with its pack at end of life (resistances x 2, capacity\n"
-    "# x 0.8), written by studies/packs/make_packs.py (energympc.battery.ageing). Not measured.\n"
+    "# x 0.8), written by studies/packs/make_packs.py (energympc.vehicle.ageing). Not measured.\n"
 )
 
 

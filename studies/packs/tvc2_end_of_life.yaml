@@ -1,5 +1,5 @@
 # SYNTHETIC: the shipped tvc2.yaml with its pack at end of life (resistances x 2, capacity
-# x 0.8), written by studies/packs/make_packs.py (energympc.battery.ageing). Not measured.
+# x 0.8), written by studies/packs/make_packs.py (energympc.vehicle.ageing). Not measured.
 mass_kg: 1.04
 inertia_kgm2:
   xx: 0.0265
@@ -47,7 +47,7 @@ aero:
   air_density_kgm3: 1.225
 gravity_mps2: 9.81
 battery:
-  source: 'aged: resistances x 2, capacity x 0.8 (energympc.battery.ageing) of: momentum-theory prior (synthetic default)'
+  source: 'aged: resistances x 2, capacity x 0.8 (energympc.vehicle.ageing) of: momentum-theory prior (synthetic default)'
   capacity_ah: 1.76
   cells: 4
   cells_parallel: 1

@@ -1,0 +1,518 @@
+"""The NMPC controller (report 3): the OCP of :mod:`energympc.ocp` solved every control step by
+the embedded real-time SQP (default) or by IPOPT (reference), behind the protocol of
+:mod:`energympc.control.protocol`.
+
+    ctrl = NMPCController(NMPCConfig.from_constraints(), solver="embedded", mode="rti")
+    u, info = ctrl.step(t, x, reference)
+
+Warm start: the previous plan shifted in time by the elapsed time (states interpolated, inputs
+held), and for the embedded solver the shifted input active set and multipliers. A failed or
+non-finite solve never reaches the actuators: the controller returns the previous plan's input
+for the current time, clipped to the bounds, with ``info["status"]`` the reason and
+``info["ok"] = False``.
+
+The embedded RTI (``solver="embedded", mode="rti"``) is the C loop of
+``energympc/solvers/rti.c`` (what ``energympc export-c`` ships): shift, warm start, cold start,
+fallback input and statuses are all in C; per step Python packs the measured state and the
+reference over the horizon and makes one call. ``info["solver_status"]`` is the C status as it
+came (ok, max_iter, infeasible, nonfinite, factorization, bad_input). The controller's policy:
+a cold start (first step, or after ``reset``) that stops at its iteration limit
+(``rti_init_iterations``) is flown all the same: ``info["status"] = "ok"`` with
+``solver_status = "max_iter"`` and ``info["note"]`` saying so; every other status is a failure.
+The converged mode keeps its globalisation (line search, exact-Hessian switch) in Python around
+the same compiled QP. ``update_tuning(...)`` changes any runtime field of the config (weights,
+bounds, horizon length, energy options) without rebuilding; structural fields (nodes, substeps,
+transcription, degree, battery_rc_states) rebuild the solver.
+
+State count: the OCP's state has ``nx = 14 + cfg.battery_rc_states`` entries (default 16, the
+plant's full battery state; 0 gives the report's 14-state OCP). ``step`` takes the plant's full
+state (16) or the OCP's own (nx), and the controller keeps the first nx entries (a reduced OCP
+drops the RC voltages). ``info["predicted_x"]`` always has the plant's 16 columns: a reduced
+plan is padded with RC voltages of 0, which is exactly what the reduced model is (the full
+model with V_RC held at 0), so the supervisor's voltage checks on it evaluate the OCP's own
+model. ``info["ocp_nx"]`` says which state count planned.
+
+Battery limits (``cfg.v_min_cell_v``, ``cfg.i_max_a``; issue 10). Both bound the pack current,
+and at a given pack state the current grows with the throttle alone, so they are one throttle
+bound: every step the controller computes the largest throttle that keeps the loaded cell voltage
+and the current within them (:func:`energympc.battery.propulsion.throttle_cap`, exact) at the
+present state and at every node of the last plan, and solves with ``u_upper[2]`` lowered to the
+smallest. The input applied meets both at the state it is applied in. When not even the lowest
+throttle can (a pack below its cut-off at idle), the bound stays at ``u_lower[2]`` and the
+shortfall is reported: ``info["battery_slack_v"]`` (cell voltage below the limit, [V]) and
+``info["battery_slack_a"]`` (current above it, [A]); ``info["throttle_cap"]`` is the bound used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from ..errors import InputError
+from ..ocp import NMPCConfig, build_ocp, l_nc
+from ..solvers.codegen import DEFAULT_FLAGS
+from ..solvers.fastcall import FastFunction
+from ..vehicle import model as M
+from ..vehicle.parameters import Constraints, Params, load_params
+from .reference import Reference
+
+__all__ = ["NMPCConfig", "NMPCController", "closed_loop_cost", "stage_cost_numeric"]
+
+_EXTRA_OPTIONS = {"control_rate_hz", "delay_s"}  # accepted from the controller registry
+
+
+class NMPCController:
+    """NMPC with ``solver`` "embedded" (real-time SQP, multiple shooting only) or "ipopt";
+    ``mode`` "rti" (one SQP iteration per step) or "converged"; ``warm`` (IPOPT) shifts the
+    previous solution, otherwise IPOPT starts every step from the hover guess."""
+
+    def __init__(
+        self,
+        config: NMPCConfig | Params | None = None,
+        constraints: Constraints | None = None,
+        *,
+        solver: str = "embedded",
+        mode: str = "rti",
+        params: Params | None = None,
+        warm: bool = True,
+        max_iter: int | None = None,
+        tol: float = 1e-6,
+        rti_init_iterations: int = 50,
+        **options,
+    ):
+        if isinstance(config, Params):  # registry form: NMPCController(params, constraints)
+            params, config = config, None
+        if config is None:
+            config = NMPCConfig.from_constraints(constraints)
+        extra = {k: v for k, v in options.items() if k not in _EXTRA_OPTIONS}
+        config = config.replace(**extra) if extra else config
+        config.validate()
+        if solver not in ("embedded", "ipopt"):
+            raise InputError(f"NMPC: solver '{solver}': expected 'embedded' or 'ipopt'")
+        if mode not in ("rti", "converged"):
+            raise InputError(f"NMPC: mode '{mode}': expected 'rti' or 'converged'")
+        if solver == "embedded" and config.transcription != "multiple_shooting":
+            raise InputError("NMPC: the embedded solver needs transcription 'multiple_shooting'")
+        self.solver_kind, self.mode, self.warm = solver, mode, warm
+        self.tol, self.rti_init_iterations = tol, rti_init_iterations
+        self.max_iter = max_iter or (1 if mode == "rti" else 100)
+        self.cfg = config
+        self.params = params or load_params()
+        self.pv = M.param_vector(self.params)
+        self._build()
+        self.reset(None)
+
+    # construction / tuning ---------------------------------------------------------------------
+    def _build(self):
+        self.ocp = build_ocp(self.cfg)
+        self._c_rti = self.solver_kind == "embedded" and self.mode == "rti"
+        if self._c_rti:
+            from ..solvers.embedded import RTISolver
+
+            self.solver = RTISolver(self.ocp)
+            self.solver_name = "sqp-rti/riccati-pdas"
+        elif self.solver_kind == "embedded":
+            from ..solvers.embedded import EmbeddedSolver
+
+            self.solver = EmbeddedSolver(self.ocp)
+            self.solver_name = f"sqp-{self.mode}/riccati-pdas"
+        else:
+            from ..solvers.ipopt import IpoptSolver
+
+            self.solver = IpoptSolver(self.ocp)
+            tr = "ms" if self.cfg.transcription == "multiple_shooting" else "radau"
+            self.solver_name = f"ipopt-{'warm' if self.warm else 'cold'}/{tr}"
+        self.name = f"nmpc[{self.solver_name}]"
+        self._structure = tuple(getattr(self.cfg, k) for k in NMPCConfig.STRUCTURAL)
+        self._prepare_limits()
+
+    def _prepare_limits(self) -> None:
+        """Compile (or load from the cache) the plan's throttle-cap function before the first
+        control step when the config sets battery limits: built inside a step, it would make
+        that step late."""
+        cfg = self.cfg
+        if math.isfinite(cfg.v_min_cell_v) or math.isfinite(cfg.i_max_a):
+            n_rc, n = self.ocp.nx - M.NX_BASE, self.ocp.N + 1
+            _throttle_cap_map(n_rc, n + 1)  # the present state and the plan's nodes
+            if n_rc != M.MAX_RC:  # a reduced OCP: the plan and the plant's state apart
+                _throttle_cap_map(n_rc, n)
+            for k in {n_rc, M.MAX_RC}:  # the measurement: the OCP's state or the plant's
+                _throttle_cap_map(k, 1)
+                _pack_operating(k)
+
+    def update_tuning(self, **changes) -> None:
+        """Change config fields (weights, bounds, horizon_s, energy options: no rebuild;
+        nodes, rk4_substeps, transcription, radau_degree, battery_rc_states: rebuild)."""
+        self.cfg = self.cfg.replace(**changes)
+        self._dirty = True
+        if tuple(getattr(self.cfg, k) for k in NMPCConfig.STRUCTURAL) != self._structure:
+            self._build()
+            self.reset(None)
+        else:
+            self._prepare_limits()
+
+    def update_model(self, params: Params | np.ndarray) -> None:
+        """Use other model parameters in the OCP (a runtime parameter: no rebuild)."""
+        pv = M.param_vector(params) if isinstance(params, Params) else np.asarray(params, float)
+        if pv.shape != (M.NP,) or not np.all(np.isfinite(pv)):
+            raise InputError(f"NMPC: model parameter vector expected {M.NP} finite values")
+        self.pv = pv
+        self._dirty = True
+
+    def reset(self, x0=None, t0: float = 0.0) -> None:
+        self._dirty = True
+        if self._c_rti:
+            self.solver.reset()
+        self._py_plan = None  # (t, w) of the last successful solve
+        self._act = np.zeros(self.ocp.N * M.NU, dtype=np.int32)
+        self._lam = np.zeros(self.ocp.N + 2)
+        self._bounds_set = None  # input bounds last pushed into the C loop (battery limits)
+
+    @property
+    def _plan(self):
+        """(t, w) of the stored plan (the C loop's for the embedded RTI), None before the first."""
+        if self._c_rti:
+            info = self.solver.info
+            return (info.t_plan, self.solver.plan.copy()) if info.plan_valid else None
+        return self._py_plan
+
+    @_plan.setter
+    def _plan(self, value):
+        self._py_plan = value
+
+    def sync_c(self) -> None:
+        """Push the config, model parameters and hover input into the C loop (when changed)."""
+        if self._c_rti and self._dirty:
+            n_cold = self.rti_init_iterations
+            self.solver.configure(self.cfg, self.pv, self._hover_u(), cold_iterations=n_cold,
+                                  tol=self.tol)  # fmt: skip
+            self._dirty = False
+            self._bounds_set = None  # configure set the config's input bounds
+
+    # helpers ------------------------------------------------------------------------------------
+    def parameters(self, t: float, reference: Reference) -> np.ndarray:
+        """Runtime parameter vector for time ``t`` (x_ref sampled over the horizon)."""
+        h = self.cfg.h
+        x_ref = reference.states(t + self.ocp.ref_times(h))
+        return self.ocp.layout.pack(self.cfg, self.pv, x_ref, h)
+
+    def _hover_u(self) -> np.ndarray:
+        return np.clip(M.hover_trim(self.pv), self.cfg.u_lower, self.cfg.u_upper)
+
+    def battery_bounds(self, x: np.ndarray):
+        """(lo, hi, cap) of the inputs under the battery limits (module docstring), or None when
+        the config sets none. ``x``: the measured state."""
+        cfg = self.cfg
+        if not (math.isfinite(cfg.v_min_cell_v) or math.isfinite(cfg.i_max_a)):
+            return None
+        vmin = cfg.v_min_cell_v if math.isfinite(cfg.v_min_cell_v) else -1e3
+        imax = cfg.i_max_a if math.isfinite(cfg.i_max_a) else 1e9
+        plan = self._plan
+        if plan is None:
+            cap = float(self._caps(np.asarray(x, float)[None, :], np.zeros(1), vmin, imax)[0])
+        else:
+            X, U = self.ocp.unpack(plan[1])
+            dd = np.concatenate([U[:1, 3], U[:, 3], U[-1:, 3]])  # the present state, the nodes
+            if X.shape[1] == len(x):  # one call for the present state and the plan's nodes
+                caps = self._caps(np.vstack([x, X]), dd, vmin, imax)
+            else:  # a reduced OCP: the measurement has the plant's RC voltages
+                caps = np.concatenate([self._caps(x[None, :], dd[:1], vmin, imax),
+                                       self._caps(X, dd[1:], vmin, imax)])  # fmt: skip
+            cap = float(caps[0])
+            if np.all(np.isfinite(caps[1:])):
+                cap = min(cap, float(caps[1:].min()))
+        lo = np.array(cfg.u_lower, float)
+        hi = np.array(cfg.u_upper, float)
+        if math.isfinite(cap):
+            hi[2] = min(hi[2], max(cap, lo[2]))
+        return lo, hi, cap
+
+    def _caps(self, X: np.ndarray, dd: np.ndarray, vmin: float, imax: float) -> np.ndarray:
+        """Throttle caps at the states ``X`` (n, nx) with differential commands ``dd`` (n,)."""
+        f = _throttle_cap_map(X.shape[1] - M.NX_BASE, X.shape[0])
+        a = f.arg
+        a["x"].T[...] = X
+        a["dd"][:] = dd
+        a["p"][:] = self.pv
+        a["vmin"][:] = vmin
+        a["imax"][:] = imax
+        f.call()
+        return f.res["cap"].copy()
+
+    def _battery_slacks(self, x: np.ndarray, u: np.ndarray, info: dict) -> None:
+        """Shortfall of the applied input against the battery limits (module docstring)."""
+        cfg = self.cfg
+        f = _pack_operating(len(x) - M.NX_BASE)
+        f.arg["x"][:], f.arg["u"][:], f.arg["p"][:] = x, u, self.pv
+        f.call()
+        v, cur = float(f.res["V"][0]), float(f.res["I"][0])
+        v_cell = v / float(self.params.battery["cells"])
+        info["battery_slack_v"] = max(0.0, cfg.v_min_cell_v - v_cell)
+        info["battery_slack_a"] = max(0.0, cur - cfg.i_max_a)
+
+    def _shifted(self, t: float):
+        """Previous plan moved to start at ``t``; None if there is none."""
+        if self._plan is None:
+            return None
+        t_prev, w_prev = self._plan
+        if self.cfg.transcription != "multiple_shooting":
+            return w_prev  # collocation: previous solution as is
+        o, h = self.ocp, self.cfg.h
+        X, U = o.unpack(w_prev)
+        # node k of the new plan is at t + k h = t_prev + (s + k) h with s = (t - t_prev) / h
+        pos = np.clip((t - t_prev) / h + np.arange(o.N + 1), 0.0, o.N)
+        i0 = np.minimum(pos.astype(int), o.N - 1)
+        f = (pos - i0)[:, None]
+        Xs = X[i0] * (1.0 - f) + X[i0 + 1] * f
+        Xs[:, M.IQ] /= np.linalg.norm(Xs[:, M.IQ], axis=1, keepdims=True)
+        Us = U[np.minimum((pos[:-1] + 1e-9).astype(int), o.N - 1)]
+        return o.pack_w(Xs, Us)
+
+    def _measured(self, x) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(the OCP's state, the measurement) from the plant's full state (16) or the OCP's
+        own (nx); a reduced OCP keeps the first nx entries. (None, None) for any other shape.
+        The battery limits use the whole measurement (with its RC voltages, when given and
+        finite; the OCP's state otherwise)."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape not in ((M.NX,), (self.ocp.nx,)):
+            return None, None
+        x_ocp = x[: self.ocp.nx]
+        return x_ocp, (x if np.all(np.isfinite(x)) else x_ocp)
+
+    def pad_plan_states(self, X: np.ndarray) -> np.ndarray:
+        """Plan states with the plant's NX columns (RC voltages of a reduced OCP: 0)."""
+        if X.shape[1] == M.NX:
+            return X
+        return np.hstack([X, np.zeros((X.shape[0], M.NX - X.shape[1]))])
+
+    def _fallback_u(self, t: float) -> np.ndarray:
+        if self._plan is None:
+            return self._hover_u()
+        t_prev, w_prev = self._plan
+        _, U = self.ocp.unpack(w_prev)
+        k = int(min(max((t - t_prev) / self.cfg.h, 0.0), self.ocp.N - 1))
+        u = U[k] if np.all(np.isfinite(U[k])) else self._hover_u()
+        return np.clip(u, self.cfg.u_lower, self.cfg.u_upper)
+
+    def _shift_active(self, t: float):
+        if self._plan is None:
+            return
+        s = int(round((t - self._plan[0]) / self.cfg.h))
+        if s <= 0:
+            return
+        N, nu = self.ocp.N, M.NU
+        s = min(s, N)
+        act = self._act.reshape(N, nu)
+        act[:-s] = act[s:].copy()
+        act[-s:] = act[-s - 1] if s < N else 0
+        g = self._lam[:N]
+        g[:-s] = g[s:].copy()
+        g[-s:] = 0.0
+
+    def plan_cost_terms(self, info: dict, reference: Reference) -> tuple[float, float]:
+        """(J_track, J_energy) of the plan a step returned (``info``), under the current tuning:
+        the OCP's own unweighted tracking cost sum h l + mayer l_nc (eq. 14-19) and the energy
+        used over the horizon in the selected measure (multiple shooting only)."""
+        if getattr(self, "_cost_terms", None) is None:
+            self._cost_terms = self.ocp.cost_terms_function()
+        T = np.asarray(info["predicted_t"], float)
+        X = np.asarray(info["predicted_x"])[:, : self.ocp.nx]
+        w = self.ocp.pack_w(X, info["predicted_u"])
+        j_track, j_energy = self._cost_terms(w, self.parameters(float(T[0]), reference))
+        return float(j_track), float(j_energy)
+
+    # the protocol ---------------------------------------------------------------------------------
+    def step(self, t: float, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, dict]:
+        """Input for time ``t`` from measured state ``x``. ``info``: status, ok, solve_ms (wall
+        time of this call), cpu_ms (the process's CPU time: the computation without the
+        preemption a shared machine adds), iterations, cost (the SQP's cost at its last
+        linearisation point; for IPOPT the optimum), predicted_x/u/t, and for the embedded
+        solver prep_ms / feedback_ms (the two RTI phases) and qp_iterations."""
+        t0 = time.perf_counter()
+        self._cpu0 = time.process_time()
+        if self._c_rti:
+            return self._step_c(t, t0, x, reference)
+        x, x_meas = self._measured(x)
+        info = {"mode": self.mode, "solver": self.solver_name, "ocp_nx": self.ocp.nx}
+        if x is None or not np.all(np.isfinite(x)):
+            return self._fail(t, t0, "nonfinite", info)
+        P = self.parameters(t, reference)
+        guess = self._shifted(t) if (self.warm or self.solver_kind == "embedded") else None
+        if guess is None:
+            guess = self.ocp.initial_guess(x, self._hover_u())
+        cfg, limited = self.cfg, self.battery_bounds(x_meas)
+        if limited is not None:  # the same config with the throttle bound of this step
+            cfg = dataclasses.replace(cfg, u_upper=tuple(limited[1]))
+            info["throttle_cap"] = limited[2]
+        if self.solver_kind == "embedded":
+            cold = self._plan is None
+            if not cold:
+                self._shift_active(t)
+            n_iter = self.rti_init_iterations if (cold and self.mode == "rti") else self.max_iter
+            try:
+                r = self.solver.solve(x, P, cfg, guess, self._act, self._lam,
+                                      max_iter=n_iter, tol=self.tol,
+                                      exact=self.mode == "converged")  # fmt: skip
+            except Exception as e:  # never let a solver exception reach the actuators ...
+                from ..errors import exception_record
+
+                # ... but it is a bug, not a QP failure: record it with its traceback
+                # (re-raised under ENERGYMPC_STRICT=1, as in the test suite)
+                info["traceback"] = exception_record(e)
+                return self._fail(t, t0, f"exception:{e.__class__.__name__}", info)
+            # the cold start of RTI may stop before tol: a usable plan all the same
+            if cold and self.mode == "rti" and r["status"] == "max_iter":
+                r["status"], r["ok"] = "ok", bool(np.all(np.isfinite(r["w"])))
+            info.update(prep_ms=r["prep_ms"], feedback_ms=r["feedback_ms"],
+                        qp_iterations=r["qp_iterations"])  # fmt: skip
+            if r["ok"]:
+                self._act, self._lam = r["act"], r["lam"]
+        else:
+            r = self.solver.solve(x, P, cfg, guess)
+        w = r["w"][: self.ocp.nw]
+        info.update(iterations=r["iterations"], cost=r["cost"])
+        X, U = self.ocp.unpack(w)
+        if not r["ok"] or not np.all(np.isfinite(U[0])):
+            return self._fail(t, t0, r["status"] if not r["ok"] else "nonfinite", info)
+        self._plan = (t, w)
+        u = np.clip(U[0], cfg.u_lower, cfg.u_upper)
+        if limited is not None:
+            self._battery_slacks(x_meas, u, info)
+        info.update(
+            status="ok", ok=True, solve_ms=(time.perf_counter() - t0) * 1e3,
+            cpu_ms=(time.process_time() - self._cpu0) * 1e3,
+            predicted_x=self.pad_plan_states(X), predicted_u=U,
+            predicted_t=t + self.ocp.node_times(self.cfg.h),
+        )  # fmt: skip
+        return u, info
+
+    def _step_c(self, t, t0, x, reference):
+        """The embedded RTI: one call into the C loop (see the module docstring)."""
+        from ..solvers.embedded import STATUS
+
+        x, x_meas = self._measured(x)
+        info = {"mode": self.mode, "solver": self.solver_name, "ocp_nx": self.ocp.nx}
+        if x is None:
+            return self._fail(t, t0, "nonfinite", info)
+        S = self.solver
+        try:
+            self.sync_c()
+            limited = self.battery_bounds(x_meas) if np.all(np.isfinite(x_meas)) else None
+            if limited is not None:
+                info["throttle_cap"] = limited[2]
+                self._push_bounds(limited[0], limited[1])
+            elif self._bounds_set is not None:  # limits switched off: back to the config's
+                self._push_bounds(np.array(self.cfg.u_lower), np.array(self.cfg.u_upper))
+                self._bounds_set = None
+            code = S.step(t, x, reference.states(t + self.ocp.ref_times(self.cfg.h)))
+        except Exception as e:  # as in the Python path: recorded as a bug, never flown
+            from ..errors import exception_record
+
+            info["traceback"] = exception_record(e)
+            return self._fail(t, t0, f"exception:{e.__class__.__name__}", info)
+        ci = S.info
+        status = STATUS.get(code, f"status_{code}")
+        ok = code == 0 or (code == 1 and ci.cold_start == 1)
+        u = S.u0.copy()
+        info.update(
+            status="ok" if ok else status, ok=ok, solver_status=status,
+            cold_start=bool(ci.cold_start), qp_status=STATUS.get(ci.qp_status, ci.qp_status),
+            iterations=ci.iterations, qp_iterations=ci.qp_iterations, cost=ci.cost,
+            prep_ms=ci.prep_ms, feedback_ms=ci.feedback_ms, c_ms=ci.prep_ms + ci.feedback_ms,
+        )  # fmt: skip
+        if ok:
+            if code == 1:
+                info["note"] = (
+                    "cold start stopped at rti_init_iterations: its last iterate is flown "
+                    "(the next steps are real-time iterations from it)"
+                )
+            X, U = self.ocp.unpack(S.plan)
+            info.update(predicted_x=self.pad_plan_states(X), predicted_u=U,
+                        predicted_t=t + self.ocp.node_times(self.cfg.h))  # fmt: skip
+            if limited is not None:
+                self._battery_slacks(x_meas, u, info)
+        info.update(solve_ms=(time.perf_counter() - t0) * 1e3,
+                    cpu_ms=(time.process_time() - self._cpu0) * 1e3)  # fmt: skip
+        return u, info
+
+    def _push_bounds(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Input bounds into the C loop, when they changed (they enter at the feedback phase:
+        the preparation stays valid)."""
+        key = (tuple(lo), tuple(hi))
+        if key != self._bounds_set:
+            self.solver.set_input_bounds(lo, hi)
+            self._bounds_set = key
+
+    def _fail(self, t, t0, status, info):
+        u = self._fallback_u(t)
+        info.update(status=status, ok=False, solve_ms=(time.perf_counter() - t0) * 1e3,
+                    cpu_ms=(time.process_time() - self._cpu0) * 1e3)  # fmt: skip
+        info.setdefault("iterations", 0)
+        info.setdefault("cost", math.nan)
+        return u, info
+
+
+# --------------------------------------------------------------------------------------------
+@lru_cache(maxsize=8)
+def _throttle_cap_map(n_rc: int, n: int) -> FastFunction:
+    """The model's throttle cap (dF only) over the ``n`` nodes of a plan, compiled once per
+    shape (cached by :mod:`energympc.solvers.codegen`), called on preallocated buffers: evaluated every
+    step with battery limits, where a call through CasADi costs ~60 us."""
+    f = M.get_model(n_rc).throttle_cap
+    x, dd = ca.SX.sym("x", f.size1_in(0), n), ca.SX.sym("dd", n)
+    p, vmin, imax = ca.SX.sym("p", M.NP), ca.SX.sym("vmin"), ca.SX.sym("imax")
+    caps = [f(x[:, k], dd[k], p, vmin, imax)[0] for k in range(n)]
+    g = ca.Function(f"nmpc_throttle_cap_{n_rc}_{n}", [x, dd, p, vmin, imax], [ca.vertcat(*caps)],
+                    ["x", "dd", "p", "vmin", "imax"], ["cap"])  # fmt: skip
+    return FastFunction(g, flags=DEFAULT_FLAGS)
+
+
+@lru_cache(maxsize=4)
+def _pack_operating(n_rc: int) -> FastFunction:
+    """(x, u, p) -> (terminal voltage [V], current [A]) of the model, as
+    :func:`_throttle_cap_map`."""
+    x, u, p = ca.SX.sym("x", M.NX_BASE + n_rc), ca.SX.sym("u", M.NU), ca.SX.sym("p", M.NP)
+    V, cur, _, _ = M.operating_point(x, u, p)
+    g = ca.Function(f"nmpc_pack_operating_{n_rc}", [x, u, p], [V, cur], ["x", "u", "p"],
+                    ["V", "I"])  # fmt: skip
+    return FastFunction(g, flags=DEFAULT_FLAGS)
+
+
+@lru_cache(maxsize=8)
+def _stage_cost_map(n: int) -> ca.Function:
+    """l(x, u) and l_nc(x) of the OCP (eq. 16-19, :func:`energympc.ocp.l_nc`) mapped over n rows."""
+    x, u = ca.SX.sym("x", M.NX), ca.SX.sym("u", M.NU)
+    xref, Q = ca.SX.sym("xref", 13), ca.SX.sym("Q", 13)
+    R, u_s = ca.SX.sym("R", M.NU), ca.SX.sym("u_s", M.NU)
+    lnc = l_nc(x, xref, Q)
+    du = u - u_s
+    f = ca.Function("stage_cost", [x, u, xref, Q, R, u_s], [lnc + ca.dot(R * du, du), lnc])
+    return f.map(n)
+
+
+def stage_cost_numeric(x, u, x_ref, cfg: NMPCConfig):
+    """l(x, u) and l_nc(x) of eq. 16-19, vectorised over rows of x (n, NX), u (n, 4), x_ref
+    (n, 13); the OCP's own symbolic cost, evaluated numerically."""
+    x, u, x_ref = np.atleast_2d(x), np.atleast_2d(u), np.atleast_2d(x_ref)
+    f = _stage_cost_map(x.shape[0])
+    l, lnc = f(x[:, : M.NX].T, u.T, x_ref.T, np.asarray(cfg.Q, float), np.asarray(cfg.R, float),
+               np.asarray(cfg.u_s, float))  # fmt: skip
+    return np.asarray(l).ravel(), np.asarray(lnc).ravel()
+
+
+def closed_loop_cost(df, reference: Reference, cfg: NMPCConfig) -> float:
+    """Closed-loop cost of a simulated run, the same for every controller: the OCP's cost along
+    the plant trajectory, sum_i dt l(x_i, u_i) over the plant samples (inputs as applied) plus
+    mayer_factor * l_nc(x_end)."""
+    t = df["t_s"].to_numpy()
+    x = df[list(M.STATE_NAMES)].to_numpy()
+    u = df[list(M.INPUT_NAMES)].to_numpy()
+    ref = reference.states(t)
+    l, lnc = stage_cost_numeric(x, u, ref, cfg)
+    dt = np.diff(t)
+    return float(np.sum(dt * l[:-1]) + cfg.mayer_factor * lnc[-1])
