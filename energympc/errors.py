@@ -3,7 +3,10 @@
 Anything caused by bad input (files, YAML keys, CSV columns, CLI arguments, references) raises
 :class:`InputError` with a one-line message that names the file and the key or column and says the
 expected form. The CLI turns it into that line on stderr and exit status 2, with no traceback.
+It also says which exceptions a flight survives (:data:`FLIGHT_ERRORS`).
 """
+
+from numpy.linalg import LinAlgError
 
 
 class InputError(ValueError):
@@ -39,20 +42,36 @@ def where(source: str | None, key: str | None = None) -> str:
     return ": ".join(parts)
 
 
+# What a flight survives from a controller's step (the NMPC reports a failed solve, the
+# supervisor flies its fallback, the run goes on and records it):
+# - a solver's numerical failure: ArithmeticError (a division by zero, an overflow, a
+#   floating-point trap) and numpy's LinAlgError (a singular or non-finite matrix);
+# - a compiled call's error: RuntimeError (CasADi's evaluation errors, a FastFunction call
+#   that returns non-zero, a C solver that refuses to run).
+# Not in it, on purpose: TypeError, AttributeError, KeyError, IndexError, NameError, a plain
+# ValueError (a shape mismatch, a bad tuning: InputError). Those are bugs or bad configuration,
+# and they stop the run with their traceback instead of being flown through as failed solves.
+FLIGHT_ERRORS = (ArithmeticError, LinAlgError, RuntimeError)
+
+# RuntimeError subclasses that are programming errors: never flown through
+_NOT_FLOWN = (NotImplementedError, RecursionError)
+
+
 def strict() -> bool:
-    """``ENERGYMPC_STRICT=1`` (set by the test suite): an unexpected exception inside a
-    controller step is re-raised instead of being recorded and flown through."""
+    """``ENERGYMPC_STRICT=1`` (set by the test suite): an exception a controller step survives
+    in flight (:data:`FLIGHT_ERRORS`) is re-raised instead of being recorded and flown through."""
     import os
 
     return os.environ.get("ENERGYMPC_STRICT", "") not in ("", "0")
 
 
 def exception_record(exc: BaseException) -> str:
-    """The traceback text of ``exc`` (being handled), for a run's events; re-raises it when
-    :func:`strict` is on, so that a test fails on it instead of passing it off as a failed
-    solve."""
+    """The traceback text of ``exc`` (one of :data:`FLIGHT_ERRORS`, being handled), for a run's
+    events. Re-raises it when :func:`strict` is on, so that a test fails on it instead of
+    passing it off as a failed solve; and always when it is a programming error that the
+    catch let through (NotImplementedError, RecursionError: RuntimeError subclasses)."""
     import traceback
 
-    if strict():
+    if strict() or isinstance(exc, _NOT_FLOWN) or not isinstance(exc, FLIGHT_ERRORS):
         raise exc
     return "".join(traceback.format_exception(exc)).rstrip()

@@ -58,8 +58,9 @@ def test_simulate_starts_at_the_given_soc_and_sags_more_when_low(capsys):
 def test_optimum_comparison_ratios_above_hover():
     """The ratios of issue 10 (best and knee energy above hover over the optimum's), on rows of
     known energies and a given optimum; and the note when the optimum is not above hover."""
+    from energympc.studies.comparisons import optimum_comparison
     from energympc.studies.measures import hover_use
-    from energympc.studies.pareto import StudySpec, optimum_comparison
+    from energympc.studies.spec import StudySpec
     from energympc.vehicle.parameters import load_params
 
     params = load_params().replace(**{"battery.initial_soc_pct": 60.0})
@@ -91,22 +92,15 @@ def test_optimum_cli_bad_soc_and_unknown_manoeuvre_are_one_line_exit_2(capsys):
     assert len(err) == 2 and "unknown manoeuvre 'nope'" in err[-1]
 
 
-def test_run_json_from_25_pct_soc_reports_the_cell_voltage_and_the_final_error(tmp_path):
+def test_run_json_from_25_pct_soc_reports_the_cell_voltage_and_the_final_error(tmp_path, capsys):
     # CPU-time deadlines: on a loaded machine preemption, not the solver, misses wall deadlines.
-    # A fresh process, as a user runs it: after a supervised run with a FailingSolver earlier in
-    # the same process (tests/test_report_html.py), this run's voltage prediction was seen
-    # 1.4 mV lower at t = 0.06 s and fired the hold-and-land trigger (3.3486 < 3.35 V): a state
-    # leak between runs that is not found yet (reported in the issue notes).
-    import subprocess
-    import sys
-
+    # In-process, after whatever ran before in the suite: the first supervised run of a process
+    # once built compiled calls inside its first timed step and flew differently from later
+    # runs (tests/test_run_state.py, issue 17 item 7).
     argv = ["run", "--manoeuvre", "relocate_2m", "--initial-soc", "25", "--json", "--no-report",
             "--clock", "cpu", "--out", str(tmp_path / "run")]  # fmt: skip
-    code = "import sys; from energympc.cli import main; sys.exit(main(sys.argv[1:]))"
-    r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
-                       timeout=600)  # fmt: skip
-    assert r.returncode == 0, r.stderr[-500:]
-    d = json.loads(r.stdout)
+    assert main(argv) == 0
+    d = json.loads(capsys.readouterr().out)
     assert d["initial_soc_pct"] == 25.0
     assert 3.3 < d["min_cell_voltage_v"] < 3.65  # loaded below the 25 % OCV (3.74 V per cell)
     assert d["final_position_error_m"] <= 0.1

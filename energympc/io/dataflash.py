@@ -108,7 +108,7 @@ def _open(path: Path, src):
         with quiet():
             cls = DFReader.DFReader_text if text else DFReader.DFReader_binary
             return cls(str(path), zero_time_base=True), text
-    except Exception as e:
+    except Exception as e:  # pymavlink raises bare Exception (and others) on a malformed log
         where = _where(e)
         raise InputError(
             f"{src}: cannot read as a DataFlash log: the file is corrupted or truncated, or "

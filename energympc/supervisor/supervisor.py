@@ -15,6 +15,7 @@ import numpy as np
 
 from ..control.delay import DelayCompensator
 from ..control.reference import Reference
+from ..errors import FLIGHT_ERRORS, exception_record
 from ..vehicle.model import ISOC, NX, get_model, hover_trim
 from ..vehicle.model import param_vector as _param_vector
 from ..vehicle.parameters import Constraints, Params, load_constraints
@@ -312,9 +313,10 @@ class Supervisor:
 
     def _within_battery_limits(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The fallback's throttle held to the primary's battery limits (``v_min_cell_v``,
-        ``i_max_a`` of its config): the same throttle cap as the NMPC's (energympc.control.nmpc), at the
-        present estimate. The PID knows nothing of the pack; without this a fallback late in a
-        discharge could pull the cell voltage below the cut-off the NMPC was keeping."""
+        ``i_max_a`` of its config): the same throttle cap as the NMPC's
+        (energympc.control.nmpc), at the present estimate. The PID knows nothing of the pack;
+        without this a fallback late in a discharge could pull the cell voltage below the
+        cut-off the NMPC was keeping."""
         cfg = getattr(self.primary, "cfg", None)
         vmin = getattr(cfg, "v_min_cell_v", -math.inf)
         imax = getattr(cfg, "i_max_a", math.inf)
@@ -387,13 +389,12 @@ class Supervisor:
         return reason
 
     def _primary_step(self, t_hat, x_hat, ref, t):
-        """The primary's step; an exception it raises becomes a failed step (the fallback flies)
-        recorded with its traceback, never a crash of the control loop."""
+        """The primary's step; a numerical failure it raises (``errors.FLIGHT_ERRORS``) becomes
+        a failed step (the fallback flies) recorded with its traceback, never a crash of the
+        control loop; any other exception is a bug and stops the run."""
         try:
             u, info = self.primary.step(t_hat, x_hat, ref)
-        except Exception as e:
-            from ..errors import exception_record
-
+        except FLIGHT_ERRORS as e:  # a bug (TypeError, KeyError, ...) stops the run instead
             tb = exception_record(e)  # re-raised under ENERGYMPC_STRICT
             reason = self._record_exception(t, "primary", e, tb)
             return None, {"status": reason, "ok": False, "traceback": tb}, [reason]
@@ -404,13 +405,11 @@ class Supervisor:
         return u, info, extra
 
     def _fallback_step(self, t, x, ref) -> tuple[np.ndarray, dict]:
-        """The fallback's step; an exception it raises is recorded, its command replaced."""
+        """The fallback's step; a numerical failure it raises is recorded, its command replaced."""
         try:
             u, info_f = self.fallback.step(t, x, ref)
             info_f = dict(info_f or {})
-        except Exception as e:
-            from ..errors import exception_record
-
+        except FLIGHT_ERRORS as e:  # as for the primary: numerical failures only
             tb = exception_record(e)  # re-raised under ENERGYMPC_STRICT
             reason = self._record_exception(t, "fallback", e, tb)
             u, info_f = np.full(self.lo.shape, np.nan), {"status": reason, "traceback": tb}
