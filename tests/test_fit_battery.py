@@ -16,7 +16,8 @@ import pytest
 
 from energympc.battery import BatteryParams, simulate_current_profile
 from energympc.cli import main
-from energympc.identification.battery_fit import find_rest, fit_battery, r0_prefit
+from energympc.identification.battery_fit import fit_battery
+from energympc.identification.battery_prefit import find_rest, r0_prefit
 from energympc.io.ulog import write_ulog
 
 KEYS = (

@@ -142,3 +142,51 @@ def test_report_files(tmp_path, capsys):
     assert "constraint (I >= 0, dI/ddF >= 0)" in capsys.readouterr().out
     names = sorted(p.name for p in (tmp_path / "r").iterdir())
     assert names == ["fit_current.json", "fit_current.png", "fit_current.txt"]
+
+
+def _failing(monkeypatch, names):
+    """cvxpy's Problem.solve raising SolverError for the solvers in ``names``."""
+    import cvxpy as cp
+
+    solve = cp.Problem.solve
+
+    def fake(self, *args, solver=None, **kw):
+        if solver in names:
+            raise cp.error.SolverError(f"{solver} broken for the test")
+        return solve(self, *args, solver=solver, **kw)
+
+    monkeypatch.setattr(cp.Problem, "solve", fake)
+
+
+def test_the_solver_that_ran_is_recorded(capsys):
+    d = _json(capsys, ["fit-current", str(TYTO), "--json"])
+    assert d["solver"] == "CLARABEL" and "notes" not in d
+    p = _json(capsys, ["fit-current", str(TYTO), "--model", "physics", "--json"])
+    assert p["solver"] == "CLARABEL" and p["conversion_to_polynomial"]["solver"] == "CLARABEL"
+    assert main(["fit-current", str(TYTO)]) == 0
+    assert "solved with CLARABEL (cvxpy)" in capsys.readouterr().out
+
+
+def test_solver_fallback_is_the_named_list_and_is_noted(monkeypatch):
+    from energympc.identification.current import SOLVERS
+
+    assert SOLVERS[0] == "CLARABEL"
+    _failing(monkeypatch, {"CLARABEL"})
+    f = fit_current(_levels(lambda x: 1.0 + 12.0 * x))
+    assert f.solver == SOLVERS[1] and f.as_dict()["solver"] == SOLVERS[1]
+    assert any("CLARABEL failed" in n and f"solved with {SOLVERS[1]}" in n for n in f.notes)
+    assert f.a[1] == pytest.approx(12.0, rel=0.02)
+
+
+def test_no_solver_of_the_list_left_is_one_line_naming_the_file(monkeypatch, capsys):
+    import cvxpy as cp
+
+    from energympc.identification.current import SOLVERS
+
+    _failing(monkeypatch, set(SOLVERS) - {"SCS"})
+    # a solver outside the list is never tried, even when it is installed
+    monkeypatch.setattr(cp, "installed_solvers", lambda: ["CLARABEL", "OSQP", "SCIPY", "HIGHS"])
+    assert main(["fit-current", str(TYTO)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(TYTO) in err and "current_a" in err
+    assert "CLARABEL failed" in err and "SCS is not installed" in err

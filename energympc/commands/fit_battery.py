@@ -65,18 +65,20 @@ def add_arguments(p):
 def run(args) -> int:
     from ..battery import BatteryParams
     from ..errors import InputError
-    from ..identification.battery_fit import (
-        battery_lines,
-        fit_battery,
-        params_updates,
-        read_log,
-        write_battery_report,
-    )
+    from ..identification.battery_fit import fit_battery
+    from ..identification.battery_input import read_log
+    from ..identification.battery_report import battery_lines, params_updates, write_battery_report
     from ..identification.paramfile import base_params, updated, write_params
+    from ..io.atomic import final_paths, staged_folder
+    from ..report.outputs import check_output_dir, check_output_file
     from ._common import print_json
 
     if args.capacity_ah is not None and args.capacity_ah <= 0:
         raise InputError(f"--capacity-ah: expected a capacity > 0 Ah, got {args.capacity_ah:g}")
+    if args.out:  # outputs checked before the fit runs (nothing created by the check)
+        check_output_dir(args.out, "--out")
+    if args.params:
+        check_output_file(args.params, "--params")
     base, exists = base_params(args.params)
     prior = BatteryParams.from_params(base) if exists else BatteryParams.default()
     df = read_log(args.file)
@@ -108,7 +110,9 @@ def run(args) -> int:
         new = updated(base, ups, args.params)
     written = []
     if args.out:
-        written += [str(p) for p in write_battery_report(fit, args.out)]
+        with staged_folder(args.out) as tmp:  # the report all or none
+            paths = write_battery_report(fit, tmp)
+        written += [str(p) for p in final_paths(paths, tmp, args.out)]
     if new is not None:
         written.append(str(write_params(new, args.params, "energympc fit-battery")))
     if args.json:

@@ -143,20 +143,45 @@ def fit_map(
     fit_delay: bool = True,
     t_coarse=None,
 ) -> MapResult:
-    """Fit of the module docstring's model to (t, i, v) (pack current [A], pack voltage [V])."""
+    """Fit of the module docstring's model to (t, i, v) (pack current [A], pack voltage [V]);
+    ``t_coarse`` (t, i, v) of a binned copy: a first pass there finds the basin cheaply."""
     from scipy.optimize import least_squares
 
-    from ..battery import simulate_current_profile
-
-    soc_tab = np.asarray(prior.ocv_soc_pct, float)
-    v_prior = np.asarray(prior.ocv_cell_v, float)
-    v_ref = float(np.interp(50.0, soc_tab, v_prior))
-    v_full_prior = float(np.interp(100.0, soc_tab, v_prior))
     t = np.asarray(t, float)
     i = np.asarray(i, float)
     v = np.asarray(v, float)
     q_pack0 = capacity_ah * n_parallel
-    # SOC band the fit sees (nominal capacity): the correction knots cover it
+    knots = _knots(t, i, soc0_guess, q_pack0)
+    m = _MapModel(
+        prior,
+        n_series,
+        n_parallel,
+        n_rc,
+        fit_delay,
+        knots,
+        soc0_guess,
+        q_pack0,
+        capacity_sigma,
+        starts_rested,
+        float(i[0]),
+    )
+    x0, lb, ub = m.start(r0_init, tau_bounds, r_bounds, q_total_ah)
+
+    def opts(n_data):
+        return dict(bounds=(lb, ub), method="trf", loss=_data_loss(n_data), f_scale=1.0, **LSQ)
+
+    if t_coarse is not None:
+        tc, ic, vc = t_coarse
+        pre = least_squares(m.residuals_on(tc, ic, vc), x0, **{**opts(len(tc)), "max_nfev": 100})
+        x0 = np.clip(pre.x, np.array(lb) + 1e-9, np.array(ub) - 1e-9)
+    sol = least_squares(m.residuals_on(t, i, v), x0, **opts(t.size))
+    bp, s0, vrc0, d = m.unpack(sol.x)
+    return MapResult(bp, s0, vrc0, d, sol.x, m.names, sol, knots, t.size)
+
+
+def _knots(t, i, soc0_guess: float, q_pack0: float) -> np.ndarray:
+    """SOC [%] of the correction knots: every ``KNOT_SOC_PCT`` over the band the fit sees at
+    the nominal capacity, none on a band narrower than ``MIN_BAND_FOR_KNOTS_PCT``."""
     q_cum = np.concatenate([[0.0], np.cumsum(i[:-1] * np.diff(t))]) / 3600.0
     soc_nom = soc0_guess - 100.0 * q_cum / q_pack0
     lo, hi = float(np.clip(soc_nom.min(), 0, 100)), float(np.clip(soc_nom.max(), 0, 100))
@@ -165,104 +190,184 @@ def fit_map(
         if hi - lo >= MIN_BAND_FOR_KNOTS_PCT
         else 0
     )
-    knots = np.linspace(lo, hi, n_knots) if n_knots else np.zeros(0)
+    return np.linspace(lo, hi, n_knots) if n_knots else np.zeros(0)
 
-    names, x0, lb, ub = [], [], [], []
 
-    def add(name, x, lo_, hi_):
-        names.append(name)
-        x0.append(x)
-        lb.append(lo_)
-        ub.append(hi_)
+@dataclass
+class _MapModel:
+    """theta of the module docstring: its names, start and bounds, the pack, initial state and
+    delay it stands for, and the prior residuals."""
 
-    add("log_r0", math.log(r0_init), math.log(r_bounds[0]), math.log(r_bounds[1]))
-    starts = rc_starting_point(prior, n_rc, r0_init, tau_bounds)
-    for j, ((lo_t, hi_t), (r_s, tau_s)) in enumerate(zip(tau_bounds, starts, strict=True)):
-        add(f"log_r{j + 1}", math.log(r_s), math.log(r_bounds[0]), math.log(r_bounds[1]))
-        add(f"log_tau{j + 1}", math.log(tau_s), math.log(lo_t), math.log(hi_t))
-    a0 = prior.v_max_cell_v - v_full_prior  # start on the full-charge prior
-    add("a_v", a0, -0.5, 0.5)
-    add("log_b", 0.0, math.log(0.3), math.log(3.0))
-    add("soc0_pct", float(np.clip(soc0_guess, 1.0, 100.0)), 1.0, 100.0)
-    q_lo = max(0.3 * q_pack0, 1.02 * q_total_ah)
-    add("log_q", math.log(max(q_pack0, 1.01 * q_lo)), math.log(q_lo), math.log(3.0 * q_pack0))
-    i0 = float(i[0])
-    for j in range(n_rc):
-        add(f"v_rc{j + 1}_0", 0.0, -0.3, 0.6)
-    if fit_delay:
-        add("delay_s", 0.0, -MAX_DELAY_S, MAX_DELAY_S)
-    for k in range(n_knots):
-        add(f"delta_{k}", 0.0, -0.3, 0.3)
-    ix = {n: k for k, n in enumerate(names)}
-    x0 = np.clip(np.array(x0), np.array(lb) + 1e-9, np.array(ub) - 1e-9)
+    prior: object  # BatteryParams
+    n_series: int
+    n_parallel: int
+    n_rc: int
+    fit_delay: bool
+    knots: np.ndarray
+    soc0_guess: float
+    q_pack0: float
+    capacity_sigma: float
+    starts_rested: bool
+    i0: float  # first current [A]: the RC pairs' prior when the log starts loaded
 
-    def unpack(x):
+    def __post_init__(self):
+        self.soc_tab = np.asarray(self.prior.ocv_soc_pct, float)
+        self.v_prior = np.asarray(self.prior.ocv_cell_v, float)
+        self.v_ref = float(np.interp(50.0, self.soc_tab, self.v_prior))
+        self.names: list[str] = []
+        self.ix: dict[str, int] = {}
+        # prior of V_RC,i(0): N(0, 10 mV) at rest, else N(R_i I(0) / n_p, R_i I(0) / n_p)
+        n_rc = self.n_rc
+        self.vrc_mu = np.zeros(n_rc)
+        self.vrc_sd = np.full(n_rc, SIGMA_VRC_REST_V)
+        if not self.starts_rested:
+            prior_rc = list(self.prior.rc) if len(self.prior.rc) == n_rc else [(0.0, 1.0)] * n_rc
+            self.vrc_mu = np.array([r * self.i0 / self.n_parallel for r, _ in prior_rc])
+            self.vrc_sd = np.maximum(np.abs(self.vrc_mu), 0.02)
+
+    def start(self, r0_init, tau_bounds, r_bounds, q_total_ah):
+        """(x0, lb, ub) of theta; fills ``names``."""
+        prior, n_rc, q_pack0 = self.prior, self.n_rc, self.q_pack0
+        names, x0, lb, ub = self.names, [], [], []
+
+        def add(name, x, lo_, hi_):
+            names.append(name)
+            x0.append(x)
+            lb.append(lo_)
+            ub.append(hi_)
+
+        add("log_r0", math.log(r0_init), math.log(r_bounds[0]), math.log(r_bounds[1]))
+        starts = rc_starting_point(prior, n_rc, r0_init, tau_bounds)
+        for j, ((lo_t, hi_t), (r_s, tau_s)) in enumerate(zip(tau_bounds, starts, strict=True)):
+            add(f"log_r{j + 1}", math.log(r_s), math.log(r_bounds[0]), math.log(r_bounds[1]))
+            add(f"log_tau{j + 1}", math.log(tau_s), math.log(lo_t), math.log(hi_t))
+        v_full_prior = float(np.interp(100.0, self.soc_tab, self.v_prior))
+        a0 = prior.v_max_cell_v - v_full_prior  # start on the full-charge prior
+        add("a_v", a0, -0.5, 0.5)
+        add("log_b", 0.0, math.log(0.3), math.log(3.0))
+        add("soc0_pct", float(np.clip(self.soc0_guess, 1.0, 100.0)), 1.0, 100.0)
+        q_lo = max(0.3 * q_pack0, 1.02 * q_total_ah)
+        add("log_q", math.log(max(q_pack0, 1.01 * q_lo)), math.log(q_lo), math.log(3.0 * q_pack0))
+        for j in range(n_rc):
+            add(f"v_rc{j + 1}_0", 0.0, -0.3, 0.6)
+        if self.fit_delay:
+            add("delay_s", 0.0, -MAX_DELAY_S, MAX_DELAY_S)
+        for k in range(self.knots.size):
+            add(f"delta_{k}", 0.0, -0.3, 0.3)
+        self.ix = {n: k for k, n in enumerate(names)}
+        return np.clip(np.array(x0), np.array(lb) + 1e-9, np.array(ub) - 1e-9), lb, ub
+
+    def _deltas(self, x):
+        return np.array([x[self.ix[f"delta_{k}"]] for k in range(self.knots.size)])
+
+    def unpack(self, x):
+        """(BatteryParams, SOC0 [%], V_RC,i(0) [V], delay [s]) of theta ``x``."""
+        ix, n_rc, n_knots = self.ix, self.n_rc, self.knots.size
         r0 = math.exp(x[ix["log_r0"]])
         rc = tuple(
             (math.exp(x[ix[f"log_r{j + 1}"]]), math.exp(x[ix[f"log_tau{j + 1}"]]))
             for j in range(n_rc)
         )
         a, b = x[ix["a_v"]], math.exp(x[ix["log_b"]])
-        ocv = v_ref + a + b * (v_prior - v_ref)
+        ocv = self.v_ref + a + b * (self.v_prior - self.v_ref)
         if n_knots:
-            dl = np.array([x[ix[f"delta_{k}"]] for k in range(n_knots)])
-            ocv = ocv + (np.interp(soc_tab, knots, dl) if n_knots > 1 else dl[0])
+            dl = self._deltas(x)
+            ocv = ocv + (np.interp(self.soc_tab, self.knots, dl) if n_knots > 1 else dl[0])
         for k in range(1, ocv.size):  # keep the table invertible
             ocv[k] = max(ocv[k], ocv[k - 1] + 1e-4)
         q = math.exp(x[ix["log_q"]])
-        bp = prior.replace(
-            n_series=int(n_series), n_parallel=int(n_parallel), capacity_ah=q,
+        bp = self.prior.replace(
+            n_series=int(self.n_series), n_parallel=int(self.n_parallel), capacity_ah=q,
             r0_ohm=r0, rc=rc, ocv_cell_v=ocv,
         )  # fmt: skip
         vrc0 = np.array([x[ix[f"v_rc{j + 1}_0"]] for j in range(n_rc)])
-        d = x[ix["delay_s"]] if fit_delay else 0.0
+        d = x[ix["delay_s"]] if self.fit_delay else 0.0
         return bp, float(x[ix["soc0_pct"]]), vrc0, float(d)
 
-    # prior means and scales
-    vrc_mu = np.zeros(n_rc)
-    vrc_sd = np.full(n_rc, SIGMA_VRC_REST_V)
-    if not starts_rested:
-        prior_rc = list(prior.rc) if len(prior.rc) == n_rc else [(0.0, 1.0)] * n_rc
-        vrc_mu = np.array([r * i0 / n_parallel for r, _ in prior_rc])
-        vrc_sd = np.maximum(np.abs(vrc_mu), 0.02)
-
-    def prior_res(x, bp):
+    def prior_residuals(self, x, bp) -> np.ndarray:
+        """(theta_j - mu_j) / sigma_j of the module docstring's priors."""
+        ix, n_rc, n_knots = self.ix, self.n_rc, self.knots.size
         out = [
-            (float(np.interp(100.0, soc_tab, bp.ocv_cell_v)) - prior.v_max_cell_v) / SIGMA_FULL_V,
+            (float(np.interp(100.0, self.soc_tab, bp.ocv_cell_v)) - self.prior.v_max_cell_v)
+            / SIGMA_FULL_V,
             x[ix["log_b"]] / SIGMA_LOG_B,
-            (x[ix["soc0_pct"]] - soc0_guess) / SIGMA_SOC0_PCT,
-            (x[ix["log_q"]] - math.log(q_pack0)) / capacity_sigma,
+            (x[ix["soc0_pct"]] - self.soc0_guess) / SIGMA_SOC0_PCT,
+            (x[ix["log_q"]] - math.log(self.q_pack0)) / self.capacity_sigma,
         ]
-        out += list((np.array([x[ix[f"v_rc{j + 1}_0"]] for j in range(n_rc)]) - vrc_mu) / vrc_sd)
-        if fit_delay:
+        vrc = np.array([x[ix[f"v_rc{j + 1}_0"]] for j in range(n_rc)])
+        out += list((vrc - self.vrc_mu) / self.vrc_sd)
+        if self.fit_delay:
             out.append(x[ix["delay_s"]] / SIGMA_DELAY_S)
         if n_knots:
-            dl = np.array([x[ix[f"delta_{k}"]] for k in range(n_knots)])
+            dl = self._deltas(x)
             out += list(dl / SIGMA_DELTA_V)
             if n_knots >= 3:
                 out += list(np.diff(dl, 2) / SIGMA_CURV_V)
         return np.array(out)
 
-    def residuals_on(t_, i_, v_):
+    def residuals_on(self, t_, i_, v_):
+        """theta -> [time-weighted data residuals / sigma_v, prior residuals] on (t, i, v)."""
+        from ..battery import simulate_current_profile
+
         w = time_weights(t_) if TIME_WEIGHTED else np.full(t_.size, np.median(np.diff(t_)))
-        sw = np.sqrt(w) / SIGMA_V / n_series
+        sw = np.sqrt(w) / SIGMA_V / self.n_series
 
         def res(x):
-            bp, s0, vrc0, d = unpack(x)
+            bp, s0, vrc0, d = self.unpack(x)
             sim = simulate_current_profile(
                 bp, t_, shift_current(t_, i_, d), soc0_pct=s0, v_rc0=vrc0
             )
-            return np.concatenate([(sim["voltage_v"].to_numpy() - v_) * sw, prior_res(x, bp)])
+            return np.concatenate(
+                [(sim["voltage_v"].to_numpy() - v_) * sw, self.prior_residuals(x, bp)]
+            )
 
         return res
 
-    def opts(n_data):
-        return dict(bounds=(lb, ub), method="trf", loss=_data_loss(n_data), f_scale=1.0, **LSQ)
 
-    if t_coarse is not None:
-        tc, ic, vc = t_coarse
-        pre = least_squares(residuals_on(tc, ic, vc), x0, **{**opts(len(tc)), "max_nfev": 100})
-        x0 = np.clip(pre.x, np.array(lb) + 1e-9, np.array(ub) - 1e-9)
-    sol = least_squares(residuals_on(t, i, v), x0, **opts(t.size))
-    bp, s0, vrc0, d = unpack(sol.x)
-    return MapResult(bp, s0, vrc0, d, sol.x, names, sol, knots, t.size)
+def map_intervals(res: MapResult) -> dict:
+    """95 % intervals of the MAP fit's physical parameters (Gauss-Newton at the solution, the
+    priors included; optimistic, the residuals of a log are correlated)."""
+    out = {}
+    sol = res.sol
+    try:
+        cov = np.linalg.pinv(sol.jac.T @ sol.jac)
+    except np.linalg.LinAlgError:
+        return out
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    for k, nm in enumerate(res.names):
+        w = min(1.96 * sd[k], 50.0)
+        if nm.startswith("log_"):
+            key = {"log_r0": "r0_ohm", "log_q": "capacity_ah", "log_b": "ocv_scale_b"}.get(nm)
+            if key is None:
+                j = nm[-1]
+                key = f"rc{j}_r_ohm" if nm.startswith("log_r") else f"rc{j}_tau_s"
+            out[key] = [math.exp(res.x[k] - w), math.exp(res.x[k] + w)]
+        else:
+            out[nm] = [float(res.x[k] - w), float(res.x[k] + w)]
+    return out
+
+
+def map_ocv_note(res: MapResult) -> str:
+    """How the MAP fit set the OCV (the report's ``ocv_correction``)."""
+    knots = res.knots
+    return (
+        f"prior OCV mapped (a = {res.x[res.names.index('a_v')] * 1e3:+.1f} mV, "
+        f"b = {math.exp(res.x[res.names.index('log_b')]):.3f}), initial SOC and capacity "
+        "fitted with priors"
+        + (
+            f", penalised correction on {knots.size} knots ({knots[0]:.0f}-{knots[-1]:.0f} % SOC)"
+            if knots.size
+            else ""
+        )
+    )
+
+
+def map_warnings(res: MapResult) -> list[str]:
+    """Convergence and parameters at a bound (the log does not identify them)."""
+    out = []
+    if not res.sol.success:
+        out.append(f"least squares did not converge: {res.sol.message}")
+    for k, nm in enumerate(res.names):
+        if res.sol.active_mask[k] != 0 and nm.startswith("log_"):
+            out.append(f"{nm[4:]} is at its bound: the log does not identify it")
+    return out

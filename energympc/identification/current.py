@@ -13,7 +13,8 @@ Models (``model=``):
 
 Both are solved as constrained least squares with cvxpy: the fitted current is non-negative and
 non-decreasing in dF on a 101-point grid of the measured throttle range (``a_diff >= 0``). The
-fit reports whether a constraint is active (the unconstrained fit would break it).
+fit reports whether a constraint is active (the unconstrained fit would break it), and which
+solver of ``SOLVERS`` ran (the next one is tried only when one fails; a failure is noted).
 """
 
 from __future__ import annotations
@@ -24,15 +25,20 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import InputError
+from ..errors import InputError, one_line
 from ..vehicle.parameters import Params, load_constraints, load_params
 from ..vehicle.prior import thrust_magnitude_n
+from .current_samples import load_samples
 from .fits import r2_rmse
 
 GRID = 101
 SAG_WARN = 0.05  # relative pack-voltage sag across the test that changes current at a throttle
 R2_WARN = 0.95
 MIN_LEVELS_WARN = 6
+# cvxpy solvers of the constrained least squares, in this order: Clarabel (interior point, ships
+# with cvxpy) first, OSQP and SCS (installed with cvxpy too) only if the one before fails. No
+# other solver is used, so a fit can say which one gave its numbers.
+SOLVERS = ("CLARABEL", "OSQP", "SCS")
 
 
 @dataclass
@@ -67,6 +73,7 @@ class CurrentFit:
     voltage_range_v: tuple[float, float] | None = None
     notes: list[str] = field(default_factory=list)
     data: pd.DataFrame | None = None
+    solver: str | None = None  # the cvxpy solver of the fit (of SOLVERS)
 
     def predict(self, dF, dFdiff=0.0) -> np.ndarray:
         """Current [A] of the parameter-file polynomial (what the model will use)."""
@@ -100,6 +107,7 @@ class CurrentFit:
             "n_levels": self.n_levels,
             "constraint_active": self.constraint_active,
             "constraint": self.constraint_note,
+            "solver": self.solver,
             "warnings": self.warnings,
             "source": self.source,
         }
@@ -115,162 +123,35 @@ class CurrentFit:
 
 
 # --------------------------------------------------------------------------------------------
-def _check_finite(df: pd.DataFrame, cols, src):
-    for c in cols:
-        v = df[c].to_numpy(dtype=float)
-        bad = ~np.isfinite(v)
-        if bad.any():
-            name = df.attrs.get("columns", {}).get(c, c)
-            i = int(np.flatnonzero(bad)[0])
-            raise InputError(
-                f"{src}: column '{name}' row {i + 1}: empty or NaN cell; expected a number"
-            )
-
-
-def settled(df: pd.DataFrame, settle_s: float) -> tuple[pd.DataFrame, list[str]]:
-    """Drop samples within ``settle_s`` after each throttle change (current lags the command),
-    for steps that hold long enough; ramps (every sample a new level) are kept as they are."""
-    notes = []
-    if "t_s" not in df or settle_s <= 0:
-        return df, notes
-    t = df["t_s"].to_numpy()
-    if np.any(np.diff(t) <= 0):
-        notes.append("timestamps are not strictly increasing: no settling filter (static fit)")
-        return df, notes
-    u = df["dF"].to_numpy()
-    change = np.concatenate([[0], np.flatnonzero(np.abs(np.diff(u)) > 1e-9) + 1, [len(u)]])
-    keep = np.ones(len(u), bool)
-    for a, b in zip(change[:-1], change[1:], strict=True):
-        t_end = t[b - 1]
-        if t_end - t[a] > 2 * settle_s:
-            keep[a:b] &= t[a:b] >= t[a] + settle_s
-    if keep.all():
-        return df, notes
-    return df.loc[keep].reset_index(drop=True), notes
-
-
-def load_samples(
-    path: str | Path,
-    *,
-    columns: dict | None = None,
-    esc_range_us=None,
-    settle_s: float = 0.0,
-    esc_protocol: str = "auto",
-    no_header: bool = False,
-    sweep: int | None = None,
-) -> tuple[pd.DataFrame, list[str]]:
-    """Samples (dF, current_a, [voltage_v, thrust_n, dFdiff, t_s]) from a Tyto/RCbenchmark CSV
-    (detected, no options), a generic CSV (``columns`` mapping; ``no_header`` with 1-based
-    indices), a flight log (PX4 ULog, ArduPilot DataFlash .bin/.log: battery current against
-    the mean motor output, :func:`energympc.io.battery_log.read_battery_log`), or an experiment
-    YAML of kind 'current' (any recording format, e.g. bags).
-
-    Bench exports go through :func:`energympc.io.bench.read_bench` (blank commands, DShot,
-    sweeps, tare, supply current limit); what it skipped or assumed is in
-    ``df.attrs['warnings']``. ``settle_s`` > 0 drops the samples that follow each throttle
-    change (continuous logs); the default 0 suits Tyto steps-test exports, which record after
-    the script's settling delay. ``esc_range_us`` None means 1000-2000 us (DataFlash: the log's
-    MOT_PWM_MIN/MAX first).
-    """
-    from ..io.battery_log import _kind, read_battery_log
-    from ..io.bench import read_bench
-
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: file not found")
-    if p.suffix in (".yaml", ".yml"):
-        from .experiments import load_experiment
-
-        exp = load_experiment(p)
-        if exp.kind != "current":
-            raise InputError(f"{p}: key 'kind': expected 'current' for fit-current, got {exp.kind}")
-        return samples_from_experiment(exp), []
-    rng = tuple(esc_range_us) if esc_range_us is not None else (1000.0, 2000.0)
-    if not columns and _kind(p) in ("ulog", "dataflash"):
-        log = read_battery_log(p, esc_range_us=esc_range_us)
-        warnings = list(log.attrs["warnings"])
-        if "throttle" not in log:
-            raise InputError(
-                f"{p}: no motor outputs in the log (actuator_motors/actuator_outputs, RCOU or "
-                "CTUN); fit-current needs the throttle"
-            )
-        nan = ~np.isfinite(log["throttle"].to_numpy())
-        if nan.any():
-            warnings.append(
-                f"{int(nan.sum())} battery samples before the first motor output skipped"
-            )
-        log = log.loc[~nan].reset_index(drop=True)
-        df = pd.DataFrame(
-            {
-                "t_s": log["t_s"],
-                "dF": log["throttle"],
-                "current_a": log["current_a"],
-                "voltage_v": log["voltage_v"],
-            }
-        )
-        df.attrs["warnings"] = warnings
-    else:
-        df = read_bench(p, columns=columns, esc_range_us=rng, esc_protocol=esc_protocol,
-                        no_header=no_header, sweep=sweep)  # fmt: skip
-    for c in ("dF", "current_a"):
-        if c not in df:
-            raise InputError(
-                f"{p}: missing column for '{c}'"
-                + (" ('Current (A)')" if c == "current_a" else " ('ESC signal (µs)')")
-            )
-    _check_finite(df, ["dF", "current_a"], p)
-    warnings = list(df.attrs.get("warnings", []))
-    for c in ("voltage_v", "thrust_n", "dFdiff"):
-        if c in df and not np.isfinite(df[c].to_numpy(dtype=float)).all():
-            df = df.drop(columns=c)  # optional channel with gaps: not used rather than guessed
-    df, notes = settled(df, settle_s)
-    df.attrs["source"] = str(p)
-    df.attrs["warnings"] = warnings
-    return df, notes
-
-
-def samples_from_experiment(exp) -> pd.DataFrame:
-    """Probe samples with the command held at their timestamps (zero-order hold)."""
-    from ..io.readers import read_recording
-
-    frames = []
-    for rec in exp.recordings:
-        frames += read_recording(rec, exp.base_dir, str(exp.path))
-    probe = next((f for f in frames if "current_a" in f), None)
-    cmd = next((f for f in frames if "dF" in f), None)
-    if probe is None or cmd is None:
-        raise InputError(f"{exp.path}: kind 'current' needs recordings with 'current_a' and 'dF'")
-    if probe is cmd:
-        df = probe.copy()
-    else:
-        tc = cmd["t_s"].to_numpy()
-        idx = np.searchsorted(tc, probe["t_s"].to_numpy(), side="right") - 1
-        ok = idx >= 0
-        df = probe.loc[ok].reset_index(drop=True)
-        for c in ("dF", "dFdiff"):
-            if c in cmd:
-                df[c] = cmd[c].to_numpy()[idx[ok]]
-    df, _ = settled(df, float(exp.get("settle_s", 0.5)))
-    df.attrs["source"] = str(exp.path)
-    return df
-
-
-# --------------------------------------------------------------------------------------------
-def _cvx_fit(A, y, G0, G1, extra_nonneg=()):
-    """min ||A c - y||^2  s.t.  G0 c >= 0 (value), G1 c >= 0 (slope), c[j] >= 0 for j in extra."""
+def _cvx_fit(A, y, G0, G1, extra_nonneg=(), *, src, notes: list[str]):
+    """min ||A c - y||^2  s.t.  G0 c >= 0 (value), G1 c >= 0 (slope), c[j] >= 0 for j in extra;
+    (c, the solver of ``SOLVERS`` that gave it). Solvers that failed before it are noted in
+    ``notes``."""
     import cvxpy as cp
 
     scale = max(float(np.max(np.abs(y))), 1e-9)
     c = cp.Variable(A.shape[1])
     cons = [G0 @ c >= 0, G1 @ c >= 0] + [c[j] >= 0 for j in extra_nonneg]
     prob = cp.Problem(cp.Minimize(cp.sum_squares(A @ c - y / scale)), cons)
-    try:
-        prob.solve(solver="CLARABEL")
-    except Exception:  # any installed solver will do; Clarabel ships with cvxpy
-        prob.solve()
-    if c.value is None:
-        raise InputError(f"constrained current fit failed ({prob.status})")
-    return np.asarray(c.value) * scale
+    installed = set(cp.installed_solvers())
+    failed = []
+    for name in SOLVERS:
+        if name not in installed:
+            failed.append(f"{name} is not installed")
+            continue
+        try:
+            prob.solve(solver=name)
+        except cp.error.SolverError as e:
+            failed.append(f"{name} failed ({one_line(e)})")
+            continue
+        if c.value is not None:
+            if failed:
+                notes.append(f"cvxpy: {'; '.join(failed)}; solved with {name}")
+            return np.asarray(c.value) * scale, name
+        failed.append(f"{name} ended {prob.status}")
+    raise InputError(
+        f"{src}: column 'current_a': the constrained fit found no solution ({'; '.join(failed)})"
+    )
 
 
 def _active(A, y, G0, G1, extra, grid):
@@ -348,6 +229,22 @@ def _saturation(x, y, name, unit):
     return None
 
 
+@dataclass
+class _Solved:
+    """One model's constrained fit (before the warnings)."""
+
+    order: int | None
+    coefficients: dict
+    a: list[float]
+    a_diff: float
+    yhat: np.ndarray
+    constraint_active: bool
+    constraint_note: str
+    cv_rmse_a: dict
+    conversion: dict | None
+    solver: str
+
+
 def fit_current(
     samples: pd.DataFrame | str | Path,
     *,
@@ -390,6 +287,50 @@ def fit_current(
         )
     params = params or load_params()
     src = source or samples.attrs.get("source", "<samples>")
+    x, y, dd, levels = _checked_samples(samples, src, model, order, with_diff)
+    lo, hi = float(levels[0]), float(levels[-1])
+    grid = np.linspace(lo, hi, GRID)
+    V = samples["voltage_v"].to_numpy(float) if "voltage_v" in samples else None
+    if model == "poly":
+        s = _fit_poly(x, y, dd, order, grid, src=src, notes=notes)
+    else:
+        s = _fit_physics(x, y, dd, V, params, grid, (lo, hi), src=src, notes=notes)
+    r2, rmse = r2_rmse(y, s.yhat)
+    # what the reader skipped or assumed comes first: it qualifies everything below
+    warnings: list[str] = list(samples.attrs.get("warnings", []))
+    warnings += _fit_warnings(samples, x, len(levels), (lo, hi), r2, rmse, constraints_path)
+    vr = None
+    if V is not None:
+        vr = (float(np.min(V)), float(np.max(V)))
+        warnings += _voltage_sag(x, V)
+    a4 = (list(s.a) + [0.0] * 4)[:4]
+    return CurrentFit(
+        model=model,
+        order=s.order,
+        coefficients=s.coefficients,
+        a=a4,
+        a_diff=s.a_diff,
+        throttle_range=(lo, hi),
+        r2=float(r2),
+        rmse_a=float(rmse),
+        n_points=len(x),
+        n_levels=len(levels),
+        constraint_active=s.constraint_active,
+        constraint_note=s.constraint_note,
+        warnings=warnings,
+        source=str(src),
+        cv_rmse_a={str(k): v for k, v in s.cv_rmse_a.items()},
+        conversion=s.conversion,
+        voltage_range_v=vr,
+        notes=notes,
+        data=samples,
+        solver=s.solver,
+    )
+
+
+def _checked_samples(samples: pd.DataFrame, src, model, order, with_diff):
+    """(dF, current [A], dFdiff or None, distinct throttle levels), or InputError on options
+    or samples that cannot give the fit asked for."""
     if model not in ("poly", "physics"):
         raise InputError(f"{src}: model: expected 'poly' or 'physics', got {model!r}")
     if order is not None and order not in (1, 2, 3):
@@ -414,73 +355,81 @@ def fit_current(
             + (f"order {order} needs at least {need}" if order else f"need at least {need}")
             + " (order + 2, for a fit with residual degrees of freedom)"
         )
-    lo, hi = float(levels[0]), float(levels[-1])
-    grid = np.linspace(lo, hi, GRID)
-    # what the reader skipped or assumed comes first: it qualifies everything below
-    warnings: list[str] = list(samples.attrs.get("warnings", []))
-    groups = np.round(x, 6)
+    return x, y, dd, levels
+
+
+def _fit_poly(x, y, dd, order, grid, *, src, notes: list[str]) -> _Solved:
+    """``poly``: the order by cross-validation when None (the lowest within 5 % of the best),
+    then the constrained least squares."""
     cv = {}
-    extra = ()
-    V = samples["voltage_v"].to_numpy(float) if "voltage_v" in samples else None
-    if model == "poly":
-        if order is None:
-            for k in (1, 2, 3):
-                if n_lv >= k + 2:
-                    cv[k] = _cv_rmse(x, y, k, groups, dd)
-            best = min(cv.values())
-            # parsimony: the lowest order within 5% of the best cross-validated error
-            order = min(k for k, v in cv.items() if v <= 1.05 * best)
-        A = _poly_design(x, order, dd)
-        G0, G1 = _poly_constraints(grid, order, with_diff)
-        extra = (A.shape[1] - 1,) if with_diff else ()
-        c = _cvx_fit(A, y, G0, G1, extra)
-        active, note = _active(A, y, G0, G1, extra, grid)
-        yhat = A @ c
-        coefs = {f"a{k}": float(c[k]) for k in range(order + 1)}
-        a_diff = float(c[-1]) if with_diff else 0.0
-        if with_diff:
-            coefs["a_diff"] = a_diff
-        a = [float(v) for v in c[: order + 1]]
-        conversion = None
-    else:
-        tc = params.data["thrust_n"]
-        v_nom = params.pack_voltage_nominal_v
-        Vs = V if V is not None else np.full_like(x, v_nom)
-        v_ref = float(np.median(Vs))
+    if order is None:
+        groups = np.round(x, 6)
+        n_lv = len(np.unique(groups))
+        for k in (1, 2, 3):
+            if n_lv >= k + 2:
+                cv[k] = _cv_rmse(x, y, k, groups, dd)
+        best = min(cv.values())
+        # parsimony: the lowest order within 5% of the best cross-validated error
+        order = min(k for k, v in cv.items() if v <= 1.05 * best)
+    with_diff = dd is not None
+    A = _poly_design(x, order, dd)
+    G0, G1 = _poly_constraints(grid, order, with_diff)
+    extra = (A.shape[1] - 1,) if with_diff else ()
+    c, solver = _cvx_fit(A, y, G0, G1, extra, src=src, notes=notes)
+    active, note = _active(A, y, G0, G1, extra, grid)
+    coefs = {f"a{k}": float(c[k]) for k in range(order + 1)}
+    a_diff = float(c[-1]) if with_diff else 0.0
+    if with_diff:
+        coefs["a_diff"] = a_diff
+    a = [float(v) for v in c[: order + 1]]
+    return _Solved(order, coefs, a, a_diff, A @ c, active, note, cv, None, solver)
 
-        def phys_cols(dF, volt):
-            return np.maximum(thrust_magnitude_n(dF, **tc), 0.0) ** 1.5 / volt
 
-        A = np.column_stack([np.ones_like(x), phys_cols(x, Vs)] + ([dd**2] if with_diff else []))
-        g = phys_cols(grid, v_ref)
-        G0 = np.column_stack([np.ones_like(grid), g] + ([0 * grid] if with_diff else []))
-        dg = np.gradient(g, grid)
-        G1 = np.column_stack([0 * grid, dg] + ([0 * grid] if with_diff else []))
-        extra = (0, 1) + ((2,) if with_diff else ())
-        c = _cvx_fit(A, y, G0, G1, extra)
-        active, note = _active(A, y, G0, G1, extra, grid)
-        yhat = A @ c
-        a_diff = float(c[2]) if with_diff else 0.0
-        coefs = {"I0_a": float(c[0]), "k_a_v_per_n1.5": float(c[1]), "v_ref_v": v_ref}
-        if with_diff:
-            coefs["a_diff"] = a_diff
-        # the model takes a polynomial in dF: fit a constrained cubic to the physics curve
-        gd = np.linspace(lo, hi, 201)
-        target = c[0] + c[1] * phys_cols(gd, v_ref)
-        P = _poly_design(gd, 3)
-        H0, H1 = _poly_constraints(grid, 3, False)
-        a = [float(v) for v in _cvx_fit(P, target, H0, H1)]
-        err = P @ np.array(a) - target
-        conversion = {
-            "polynomial_order": 3,
-            "at_voltage_v": v_ref,
-            "rmse_a": float(np.sqrt(np.mean(err**2))),
-            "max_abs_error_a": float(np.max(np.abs(err))),
-        }
-        order = None
-    r2, rmse = r2_rmse(y, yhat)
+def _fit_physics(x, y, dd, V, params: Params, grid, dF_range, *, src, notes) -> _Solved:
+    """``physics``: I = I_0 + k T(dF)^{3/2} / V + a_diff dFdiff^2, then a constrained cubic in
+    dF fitted to it at the median voltage (the model takes a polynomial)."""
+    with_diff = dd is not None
+    tc = params.data["thrust_n"]
+    v_nom = params.pack_voltage_nominal_v
+    Vs = V if V is not None else np.full_like(x, v_nom)
+    v_ref = float(np.median(Vs))
 
-    # ---- warnings ---------------------------------------------------------------------------
+    def phys_cols(dF, volt):
+        return np.maximum(thrust_magnitude_n(dF, **tc), 0.0) ** 1.5 / volt
+
+    A = np.column_stack([np.ones_like(x), phys_cols(x, Vs)] + ([dd**2] if with_diff else []))
+    g = phys_cols(grid, v_ref)
+    G0 = np.column_stack([np.ones_like(grid), g] + ([0 * grid] if with_diff else []))
+    dg = np.gradient(g, grid)
+    G1 = np.column_stack([0 * grid, dg] + ([0 * grid] if with_diff else []))
+    extra = (0, 1) + ((2,) if with_diff else ())
+    c, solver = _cvx_fit(A, y, G0, G1, extra, src=src, notes=notes)
+    active, note = _active(A, y, G0, G1, extra, grid)
+    a_diff = float(c[2]) if with_diff else 0.0
+    coefs = {"I0_a": float(c[0]), "k_a_v_per_n1.5": float(c[1]), "v_ref_v": v_ref}
+    if with_diff:
+        coefs["a_diff"] = a_diff
+    # the model takes a polynomial in dF: fit a constrained cubic to the physics curve
+    gd = np.linspace(*dF_range, 201)
+    target = c[0] + c[1] * phys_cols(gd, v_ref)
+    P = _poly_design(gd, 3)
+    H0, H1 = _poly_constraints(grid, 3, False)
+    cubic, conversion_solver = _cvx_fit(P, target, H0, H1, src=src, notes=notes)
+    a = [float(v) for v in cubic]
+    err = P @ np.array(a) - target
+    conversion = {
+        "polynomial_order": 3,
+        "at_voltage_v": v_ref,
+        "rmse_a": float(np.sqrt(np.mean(err**2))),
+        "max_abs_error_a": float(np.max(np.abs(err))),
+        "solver": conversion_solver,
+    }
+    return _Solved(None, coefs, a, a_diff, A @ c, active, note, {}, conversion, solver)
+
+
+def _fit_warnings(samples, x, n_lv, dF_range, r2, rmse, constraints_path) -> list[str]:
+    """Saturation, too few levels, extrapolation beyond the measured range, a poor fit."""
+    warnings = []
     for chan, name, unit in (("current_a", "current", "A"), ("thrust_n", "thrust", "N")):
         if chan in samples:
             w = _saturation(x, samples[chan].to_numpy(float), name, unit)
@@ -491,6 +440,7 @@ def fit_current(
             f"too few distinct throttle levels ({n_lv}); use at least {MIN_LEVELS_WARN} "
             "(e.g. steps of 0.1) for a curve that holds between them"
         )
+    lo, hi = dF_range
     b = load_constraints(constraints_path).data["bounds"]
     u_lo, u_hi = b["dF"]
     if b.get("throttle_safe"):
@@ -503,65 +453,18 @@ def fit_current(
         )
     if r2 < R2_WARN:
         warnings.append(f"poor fit: R2 = {r2:.3f} < {R2_WARN} (RMSE {rmse:.2f} A)")
-    vr = None
-    if V is not None:
-        _, vm = _level_means(x, V)
-        vr = (float(np.min(V)), float(np.max(V)))
-        sag = (np.max(vm) - np.min(vm)) / np.max(vm)
-        if sag > SAG_WARN:
-            warnings.append(
-                f"voltage sag: pack voltage falls {100 * sag:.1f}% across the test "
-                f"({np.max(vm):.2f} V -> {np.min(vm):.2f} V); at a given throttle the current "
-                "depends on it, which a dF-only polynomial cannot represent: test at the "
-                "voltage you fly (--model physics divides by the measured voltage)"
-            )
-    if not active:
-        note = "inactive (the unconstrained fit already satisfies it)"
-    a4 = (list(a) + [0.0] * 4)[:4]
-    return CurrentFit(
-        model=model,
-        order=order,
-        coefficients=coefs,
-        a=a4,
-        a_diff=a_diff,
-        throttle_range=(lo, hi),
-        r2=float(r2),
-        rmse_a=float(rmse),
-        n_points=len(x),
-        n_levels=n_lv,
-        constraint_active=active,
-        constraint_note=note,
-        warnings=warnings,
-        source=str(src),
-        cv_rmse_a={str(k): v for k, v in cv.items()},
-        conversion=conversion,
-        voltage_range_v=vr,
-        notes=notes,
-        data=samples,
-    )
+    return warnings
 
 
-SHIPPED_BENCH_CSV = "current_tyto.csv"
-
-
-def shipped_bench_csv() -> Path:
-    """The shipped current bench recording (Tyto/RCbenchmark export: throttle steps, current
-    [A]): package data if installed with it, else the source checkout's
-    ``identification/bench/`` folder.
-
-    Example::
-
-        fit = fit_current(shipped_bench_csv())
-    """
-    from importlib import resources
-
-    pkg = resources.files("energympc") / "data" / SHIPPED_BENCH_CSV
-    if pkg.is_file():
-        return Path(str(pkg))
-    repo = Path(__file__).resolve().parents[2] / "identification" / "bench" / SHIPPED_BENCH_CSV
-    if repo.is_file():
-        return repo
-    raise InputError(
-        f"shipped bench recording '{SHIPPED_BENCH_CSV}' not found in the package data; "
-        "pass a Tyto/RCbenchmark CSV instead"
-    )
+def _voltage_sag(x, V) -> list[str]:
+    """A pack voltage that falls across the test by more than ``SAG_WARN`` (level means)."""
+    _, vm = _level_means(x, V)
+    sag = (np.max(vm) - np.min(vm)) / np.max(vm)
+    if sag > SAG_WARN:
+        return [
+            f"voltage sag: pack voltage falls {100 * sag:.1f}% across the test "
+            f"({np.max(vm):.2f} V -> {np.min(vm):.2f} V); at a given throttle the current "
+            "depends on it, which a dF-only polynomial cannot represent: test at the "
+            "voltage you fly (--model physics divides by the measured voltage)"
+        ]
+    return []

@@ -285,7 +285,8 @@ def identify_bias(exp, params):
 
 
 def identify_current(exp, params):
-    from .current import fit_current, samples_from_experiment
+    from .current import fit_current
+    from .current_samples import samples_from_experiment
 
     fit = fit_current(samples_from_experiment(exp), params=params, source=str(exp.path),
                       order=exp.get("order"), model=exp.get("model", "poly"),

@@ -223,69 +223,16 @@ def fit_propulsion(
     esc_range_us=(1000.0, 2000.0),  # fmt: skip
 ) -> PropulsionFit:
     """Fit the map of the module docstring to one or more exports of one motor and propeller."""
-    from scipy.optimize import least_squares
-
     paths = [paths] if isinstance(paths, str | Path) else list(paths)
     d, warnings = read_bench(paths, esc_range_us)
     dF, v, T, P = (d[c].to_numpy() for c in ("dF", "voltage_v", "thrust_n", "power_w"))
     v_ref = float(np.median(v))
-
-    # does the supply vary independently of the throttle? (a sagging pack alone does not)
-    A = np.column_stack([np.ones_like(dF), dF, dF**2])
-    resid_v = v - A @ np.linalg.lstsq(A, v, rcond=None)[0]
-    spread = float(np.ptp(np.percentile(resid_v, [5, 95]))) / v_ref
-    fit_gamma = gamma is None and spread >= INDEP_V_SPREAD
-    if gamma is None and not fit_gamma:
-        warnings.append(
-            f"the supply voltage ({v.min():.2f}-{v.max():.2f} V) varies with the throttle only "
-            f"(independent spread {100 * spread:.1f} % < {100 * INDEP_V_SPREAD:.0f} %): gamma "
-            "fixed at its physical prior 1 (add sessions at other voltages to fit it)"
-        )
-    g0 = 1.0 if gamma is None else float(gamma)
-    cv = None
-    if fit_gamma and d["session"].nunique() >= 2:
-        # the sessions' voltage difference is what identifies gamma, so check it predicts a
-        # left-out session better than the prior does (leave-one-session-out, thrust)
-        cv = _gamma_cv(d, v_ref)
-        if cv["fitted"] >= cv["fixed"]:
-            fit_gamma = False
-            warnings.append(
-                f"gamma fitted from the sessions' voltages predicts a left-out session worse "
-                f"(thrust rel. RMSE {100 * cv['fitted']:.1f} %) than gamma = 1 "
-                f"({100 * cv['fixed']:.1f} %): gamma fixed at its physical prior 1"
-            )
-
-    orders = (power_order,) if power_order else (2, 3)
+    fit_gamma, g0 = _gamma_choice(d, v_ref, gamma, warnings)
     best = None
-    for K in orders:
-        fns = propulsion_functions(K)
-
-        def solve(g, fns=fns, K=K):
-            At = _design(fns["thrust_n"], 3, dF, v, v_ref, g)
-            Ap = _design(fns["power_w"], K + 1, dF, v, v_ref, g)
-            ct = np.linalg.lstsq(At, T, rcond=None)[0]
-            cp = np.linalg.lstsq(Ap, P, rcond=None)[0]
-            return ct, cp, At @ ct - T, Ap @ cp - P
-
-        def prof(x, solve=solve):
-            _, _, rt, rp = solve(x[0])
-            # both maps share gamma: relative residuals so thrust and power weigh alike
-            return np.concatenate([rt / np.mean(np.abs(T)), rp / np.mean(np.abs(P))])
-
-        g, ci = g0, None
-        if fit_gamma:
-            sol = least_squares(prof, [g0], bounds=GAMMA_BOUNDS, method="trf")
-            g = float(sol.x[0])
-            r = sol.fun
-            dof = max(1, r.size - (3 + K + 1 + 1))
-            jt = float(sol.jac[:, 0] @ sol.jac[:, 0])
-            if jt > 0:
-                sd = math.sqrt(float(r @ r) / dof / jt)
-                ci = (g - 1.96 * sd, g + 1.96 * sd)
-        ct, cp, rt, rp = solve(g)
-        score = rel_rmse(rp + P, P)
-        if best is None or score < best[0] - 0.002:  # cubic only if it buys > 0.2 % power RMSE
-            best = (score, K, g, ci, ct, cp)
+    for K in (power_order,) if power_order else (2, 3):
+        cand = _fit_order(K, dF, v, T, P, v_ref, fit_gamma, g0)
+        if best is None or cand[0] < best[0] - 0.002:  # cubic only if it buys > 0.2 % power RMSE
+            best = cand
     _, K, g, ci, ct, cp = best
     fns = propulsion_functions(K)
     x = _eval(fns["dF_eff"], dF, v, v_ref, g)
@@ -294,16 +241,7 @@ def fit_propulsion(
     if ci is not None and (ci[1] - ci[0]) > 1.0:
         warnings.append(f"gamma = {g:.2f} is poorly identified (95 % [{ci[0]:.2f}, {ci[1]:.2f}])")
     data = d.assign(dF_eff=x, thrust_fit_n=T_hat, power_fit_w=P_hat)
-    notes = []
-    if len(paths) > 1:
-        sessions = [g for _, g in data.groupby("session")]
-        trend = thrust_voltage_trend(sessions)
-        for row in trend:  # the model's slope at the same level, for comparison
-            vv = np.array(row["voltage_v"])
-            tt = _eval(fns["thrust_n"], np.full(vv.size, row["dF"]), vv, v_ref, g, ct)
-            row["model_dT_dV_n_per_v"] = float(np.polyfit(vv, tt, 1)[0])
-        notes = trend
-    result = PropulsionFit(
+    return PropulsionFit(
         gamma=g,
         gamma_fitted=bool(fit_gamma),
         gamma_ci95=ci,
@@ -319,9 +257,83 @@ def fit_propulsion(
         sources=[str(p) for p in paths],
         warnings=warnings,
         data=data,
+        trend=_model_trend(data, fns, v_ref, g, ct) if len(paths) > 1 else [],
     )
-    result.trend = notes
-    return result
+
+
+def _gamma_choice(d: pd.DataFrame, v_ref: float, gamma, warnings: list[str]):
+    """(fit gamma?, its start or fixed value): fitted only when the supply varies independently
+    of the throttle and, with several sessions, when it predicts a left-out session better than
+    gamma = 1."""
+    dF, v = d["dF"].to_numpy(), d["voltage_v"].to_numpy()
+    # does the supply vary independently of the throttle? (a sagging pack alone does not)
+    A = np.column_stack([np.ones_like(dF), dF, dF**2])
+    resid_v = v - A @ np.linalg.lstsq(A, v, rcond=None)[0]
+    spread = float(np.ptp(np.percentile(resid_v, [5, 95]))) / v_ref
+    fit_gamma = gamma is None and spread >= INDEP_V_SPREAD
+    if gamma is None and not fit_gamma:
+        warnings.append(
+            f"the supply voltage ({v.min():.2f}-{v.max():.2f} V) varies with the throttle only "
+            f"(independent spread {100 * spread:.1f} % < {100 * INDEP_V_SPREAD:.0f} %): gamma "
+            "fixed at its physical prior 1 (add sessions at other voltages to fit it)"
+        )
+    g0 = 1.0 if gamma is None else float(gamma)
+    if fit_gamma and d["session"].nunique() >= 2:
+        # the sessions' voltage difference is what identifies gamma, so check it predicts a
+        # left-out session better than the prior does (leave-one-session-out, thrust)
+        cv = _gamma_cv(d, v_ref)
+        if cv["fitted"] >= cv["fixed"]:
+            fit_gamma = False
+            warnings.append(
+                f"gamma fitted from the sessions' voltages predicts a left-out session worse "
+                f"(thrust rel. RMSE {100 * cv['fitted']:.1f} %) than gamma = 1 "
+                f"({100 * cv['fixed']:.1f} %): gamma fixed at its physical prior 1"
+            )
+    return fit_gamma, g0
+
+
+def _fit_order(K: int, dF, v, T, P, v_ref: float, fit_gamma: bool, g0: float):
+    """(power rel. RMSE, K, gamma, its 95 % interval or None, thrust c, current a) with a power
+    polynomial of order K: linear least squares for a given gamma, gamma by least squares on
+    that profile (variable projection)."""
+    from scipy.optimize import least_squares
+
+    fns = propulsion_functions(K)
+
+    def solve(g):
+        At = _design(fns["thrust_n"], 3, dF, v, v_ref, g)
+        Ap = _design(fns["power_w"], K + 1, dF, v, v_ref, g)
+        ct = np.linalg.lstsq(At, T, rcond=None)[0]
+        cp = np.linalg.lstsq(Ap, P, rcond=None)[0]
+        return ct, cp, At @ ct - T, Ap @ cp - P
+
+    def prof(x):
+        _, _, rt, rp = solve(x[0])
+        # both maps share gamma: relative residuals so thrust and power weigh alike
+        return np.concatenate([rt / np.mean(np.abs(T)), rp / np.mean(np.abs(P))])
+
+    g, ci = g0, None
+    if fit_gamma:
+        sol = least_squares(prof, [g0], bounds=GAMMA_BOUNDS, method="trf")
+        g = float(sol.x[0])
+        r = sol.fun
+        dof = max(1, r.size - (3 + K + 1 + 1))
+        jt = float(sol.jac[:, 0] @ sol.jac[:, 0])
+        if jt > 0:
+            sd = math.sqrt(float(r @ r) / dof / jt)
+            ci = (g - 1.96 * sd, g + 1.96 * sd)
+    ct, cp, rt, rp = solve(g)
+    return rel_rmse(rp + P, P), K, g, ci, ct, cp
+
+
+def _model_trend(data: pd.DataFrame, fns, v_ref: float, g: float, ct) -> list[dict]:
+    """:func:`thrust_voltage_trend` of the sessions, each level with the model's slope."""
+    trend = thrust_voltage_trend([s for _, s in data.groupby("session")])
+    for row in trend:  # the model's slope at the same level, for comparison
+        vv = np.array(row["voltage_v"])
+        tt = _eval(fns["thrust_n"], np.full(vv.size, row["dF"]), vv, v_ref, g, ct)
+        row["model_dT_dV_n_per_v"] = float(np.polyfit(vv, tt, 1)[0])
+    return trend
 
 
 def _thrust_only(dF, v, T, v_ref, gamma):

@@ -73,6 +73,8 @@ def current_lines_from_dict(d: dict) -> list[str]:
         )
     lines.append(f"  constraint (I >= 0, dI/ddF >= 0): "
                  f"{'ACTIVE: ' if d['constraint_active'] else ''}{d['constraint']}")  # fmt: skip
+    if d.get("solver"):
+        lines.append(f"  solved with {d['solver']} (cvxpy)")
     for n in d.get("notes", []):
         lines.append(f"  note: {n}")
     for w in d["warnings"]:

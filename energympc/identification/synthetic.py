@@ -1,8 +1,8 @@
 """Synthetic twin of the report's identification bench (2.2) and of the current probe (6.1).
 
 SYNTHETIC DATA, generated from a parameter file: the physics of the bench is the model of
-:mod:`energympc.vehicle.model` (``get_model().wrench_bench`` and ``.current_bench``: a stiff bench supply at
-``propulsion.v_ref_v``, where eq. 7-8 and the current curve hold as identified;
+:mod:`energympc.vehicle.model` (``get_model().wrench_bench`` and ``.current_bench``: a stiff
+bench supply at ``propulsion.v_ref_v``, where eq. 7-8 and the current curve hold as identified;
 ``gimbal_angles``); nothing here restates the vehicle equations. What this module adds is the
 *bench*, with these documented assumptions (:data:`BENCH`):
 
@@ -76,11 +76,6 @@ BIAS_KEY = {c: c for c in WRENCH}
 
 
 # --------------------------------------------------------------------------------------------
-def sequence(levels, step_s=3.0):
-    """Piecewise-constant schedule: list of (duration, value)."""
-    return [(step_s, float(v)) for v in levels]
-
-
 def thrust_levels():
     up = np.round(np.arange(0.1, 0.61, 0.1), 3)
     return list(up) + list(up[-2::-1]) + [0.0]
@@ -95,16 +90,17 @@ def vectoring_levels():
     return [0.1, 0.2, 0.1, 0.0, -0.1, -0.2, -0.1, 0.0]
 
 
-def schedule_thrust(step_s):
-    """(rest, [(t_start, u_vector)]) for the thrust experiment."""
+def schedule_thrust():
+    """Input vectors [dR, dP, dF, dFdiff] of the thrust experiment, one per step (each held
+    ``BENCH['step_s']``, :meth:`Bench.commands`)."""
     return [[0.0, 0.0, v, 0.0] for v in thrust_levels()]
 
 
-def schedule_diff(step_s, dF=0.5):
+def schedule_diff(dF=0.5):
     return [[0.0, 0.0, dF, 0.0]] + [[0.0, 0.0, dF, v] for v in diff_levels()]
 
 
-def schedule_vectoring(step_s, dF=0.5):
+def schedule_vectoring(dF=0.5):
     rows = [[0.0, 0.0, dF, 0.0]]
     rows += [[0.0, v, dF, 0.0] for v in vectoring_levels()]
     rows += [[v, 0.0, dF, 0.0] for v in vectoring_levels()]
@@ -221,13 +217,13 @@ class Bench:
         return self.sensor_log(t, np.zeros((n + 1, 6)), np.zeros(n + 1), WRENCH, loaded=False)
 
     def thrust(self):
-        return self.run(schedule_thrust(self.b["step_s"]), ("fd_n",), power=True)
+        return self.run(schedule_thrust(), ("fd_n",), power=True)
 
     def diff_torque(self):
-        return self.run(schedule_diff(self.b["step_s"]), ("fd_n", "tz_nm"))
+        return self.run(schedule_diff(), ("fd_n", "tz_nm"))
 
     def vectoring(self):
-        return self.run(schedule_vectoring(self.b["step_s"]), ("fn_n", "fe_n", "fd_n", "tx_nm",
+        return self.run(schedule_vectoring(), ("fn_n", "fe_n", "fd_n", "tx_nm",
                                                               "ty_nm"))  # fmt: skip
 
     def gimbal_photos(self):
@@ -324,18 +320,6 @@ def vectoring_truth(params: Params | None = None, dF: float = 0.5) -> dict:
             out["fe_dr_n"] = polyfit(lv, w[:, 1], 1).coef
             out["tx_dr_nm"] = polyfit(lv, w[:, 3], 1).coef
     return {k: {"c1": float(v[0]), "c0": float(v[1])} for k, v in out.items()}
-
-
-def write_tyto_bench(
-    path: str | Path, *, saturate: bool = False, params_path: str | None = None, seed: int = 0
-) -> Path:
-    """Write a SYNTHETIC Tyto-format current bench CSV: the generator of the shipped
-    ``identification/bench/current_tyto*.csv`` (another noise draw), for demos that run from an
-    installed package where the repository's identification/ folder is absent."""
-    from ..io.atomic import write_text
-
-    bench = Bench(load_params(params_path), seed=seed)
-    return write_text(path, tyto_csv(bench.tyto_steps(saturate=saturate), bench.rng))
 
 
 # --------------------------------------------------------------------------------------------

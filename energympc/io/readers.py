@@ -17,8 +17,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pandas as pd
-
 from ..errors import InputError
 from .csv_reader import check_time, read_csv
 from .tyto import is_tyto, read_tyto
@@ -70,8 +68,3 @@ def read_recording(spec: dict, base_dir: Path | str = ".", src: str = "<spec>") 
         if "t_s" in df and fmt != "tyto":
             check_time(df["t_s"].to_numpy(), df.attrs.get("source", path))
     return frames
-
-
-def merge_static(frames: list[pd.DataFrame]) -> pd.DataFrame:
-    """Concatenate column-wise frames of equal length (static data without time)."""
-    return pd.concat(frames, axis=1)

@@ -13,8 +13,6 @@ from __future__ import annotations
 from ..errors import InputError
 from .parameters import Params
 
-END_OF_LIFE = {"resistance_factor": 2.0, "capacity_factor": 0.8}
-
 
 def aged_params(params: Params, resistance_factor: float = 2.0,
                 capacity_factor: float = 0.8) -> Params:  # fmt: skip

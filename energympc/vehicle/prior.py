@@ -18,16 +18,6 @@ import numpy as np
 
 from .model import NP, PI, thrust_magnitude
 
-#: Keys of ``battery.prior`` in the parameter file, with their meaning.
-PRIOR_KEYS = {
-    "rotor_radius_m": "propeller radius [m]",
-    "air_density_kgm3": "air density [kg/m^3]",
-    "figure_of_merit": "rotor figure of merit [-]",
-    "coaxial_factor": "coaxial induced-power factor kappa [-]",
-    "drive_efficiency": "motor x ESC efficiency eta [-]",
-    "avionics_current_a": "constant avionics draw [A]",
-}
-
 
 def thrust_magnitude_n(dF, c2: float, c1: float, c0: float):
     """Thrust magnitude T [N] of eq. 7 for coefficients c2, c1, c0 (the model's own map)."""
@@ -37,7 +27,11 @@ def thrust_magnitude_n(dF, c2: float, c1: float, c0: float):
 
 
 def momentum_theory_current_a(dF, thrust_coeffs: dict, pack_voltage_v: float, prior: dict):
-    """Pack current [A] at throttle ``dF`` from momentum theory (see module docstring)."""
+    """Pack current [A] at throttle ``dF`` from momentum theory (see module docstring).
+
+    ``prior`` is the file's ``battery.prior``: rotor_radius_m (propeller radius [m]),
+    air_density_kgm3 [kg/m^3], figure_of_merit FM [-], coaxial_factor kappa [-],
+    drive_efficiency eta (motor x ESC) [-], avionics_current_a I_avionics [A]."""
     T = np.maximum(thrust_magnitude_n(dF, **thrust_coeffs), 0.0)
     area = np.pi * prior["rotor_radius_m"] ** 2
     p_ideal = T**1.5 / np.sqrt(2.0 * prior["air_density_kgm3"] * area)
