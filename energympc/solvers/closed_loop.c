@@ -135,7 +135,7 @@ int ems_closed_loop(ems_nmpc *m, const ems_closed_loop_case *c, ems_closed_loop_
     for (int i = EMS_IQ; i < EMS_IQ + 4; ++i) x[i] /= nq;
     r->ground[k + 1] = 0;
     if (x[EMS_IZ] > 0.0) { /* ground contact: stop on the ground */
-      if (x[EMS_IZ - 6] > max_impact) max_impact = x[EMS_IZ - 6];
+      if (x[EMS_IVD] > max_impact) max_impact = x[EMS_IVD];
       x[EMS_IZ] = 0.0;
       for (int i = 0; i < 6; ++i) x[i] = 0.0;
       r->ground[k + 1] = 1;

@@ -68,7 +68,7 @@ int main(int argc, char **argv) {
   }
   if (fclose(f)) return 1;
   const double *x = rec_x + (rows - 1) * EMS_NX_PLANT;
-  double en = x[EMS_IZ - 2] - EMS_CASE_TARGET_N, ee = x[EMS_IZ - 1] - EMS_CASE_TARGET_E,
+  double en = x[EMS_IP] - EMS_CASE_TARGET_N, ee = x[EMS_IP + 1] - EMS_CASE_TARGET_E,
          ed = x[EMS_IZ] - EMS_CASE_TARGET_D;
   double err = sqrt(en * en + ee * ee + ed * ed);
   int failures = 0;

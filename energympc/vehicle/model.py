@@ -33,6 +33,10 @@ NU, NW = 4, 3
 NX_BASE = 14  # rigid body (13) + SOC
 NX = NX_BASE + MAX_RC  # the plant: full battery state
 IV, IW, IP, IQ, ISOC = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 13), 13
+IBODY = slice(0, 13)  # the rigid body: velocity, rate, position, attitude
+IPD = IP.start + 2  # down position p_d [m] (NED: negative above ground)
+IVD = IV.start + 2  # down velocity v_d [m/s]
+IDR, IDP, IDF, IDFDIFF = range(NU)  # inputs: gimbal roll, gimbal pitch, throttle, differential
 IRC = slice(NX_BASE, NX)  # RC voltages (per cell) [V]
 STATE_NAMES = (
     "vn_mps", "ve_mps", "vd_mps", "wx_radps", "wy_radps", "wz_radps",
@@ -178,12 +182,6 @@ def body_wrench_effective(u, dF_eff, dFdiff_eff, p):
     r = ca.vertcat(0, 0, p[PI["rz_m"]])
     M = -o * diff_torque(dFdiff_eff, p) + ca.cross(r, F)
     return F, M
-
-
-def body_wrench(x, u, p):
-    """F^b, M^b at state x (the pack voltage sets the effective throttle)."""
-    _, _, de, dd = operating_point(x, u, p)
-    return body_wrench_effective(u, de, dd, p)
 
 
 def current_a(x, u, p):
@@ -359,11 +357,6 @@ def propulsion_commands(T_n, tz_nm, pv: np.ndarray, x=None) -> tuple[float, floa
 def throttle_for_thrust(T_n, pv: np.ndarray, x=None) -> float:
     """dF that gives thrust magnitude ``T_n`` [N] at battery state ``x`` (no yaw torque)."""
     return propulsion_commands(T_n, 0.0, pv, x)[0]
-
-
-def diff_for_torque(tz_nm, pv: np.ndarray, x=None) -> float:
-    """dFdiff that gives yaw torque ``tz_nm`` [N m] (inverse of eq. 8 at hover thrust)."""
-    return propulsion_commands(pv[PI["mass_kg"]] * pv[PI["gravity_mps2"]], tz_nm, pv, x)[1]
 
 
 def servo_for_angles(theta_x_rad, theta_y_rad, pv: np.ndarray) -> tuple[float, float]:
