@@ -60,9 +60,8 @@ def _newton_step(V, dF, dFdiff, E, R, bs):
     return ca.fmin(ca.fmax(V - g / dg, 0.55 * E), E)
 
 
-def voltage_before_last_step(u, soc_pct, v_rc, bs):
+def voltage_before_last_step(dF, dFdiff, soc_pct, v_rc, bs):
     """The iterate of :func:`operating_point`'s voltage before its last Newton step [V]."""
-    dF, dFdiff = u[2], u[3]
     E = emf_v(soc_pct, v_rc, bs)
     R = r0_pack_ohm(soc_pct, bs)
     P0, _ = _power_and_slope(dF, dFdiff, E, bs)
@@ -72,16 +71,16 @@ def voltage_before_last_step(u, soc_pct, v_rc, bs):
     return V
 
 
-def operating_point(u, soc_pct, v_rc, bs, v_before_last=None):
-    """(V terminal [V], I [A], d_eff, dFdiff_eff) for input u = [dR, dP, dF, dFdiff].
+def operating_point(dF, dFdiff, soc_pct, v_rc, bs, v_before_last=None):
+    """(V terminal [V], I [A], d_eff, dFdiff_eff) at throttle ``dF`` and differential ``dFdiff``.
 
     ``v_before_last``: the iterate before the last Newton step, when the caller has it (the
     same numbers, bit for bit, with :func:`voltage_before_last_step`). Differentiating with
     it held fixed gives the implicit-function derivative dV = -g_z / g_V dz, up to the
     residual of that iterate: what the OCP's linearisation uses (energympc.ocp), at a third
     of the cost of differentiating the whole iteration."""
-    dF, dFdiff = u[2], u[3]
-    V = voltage_before_last_step(u, soc_pct, v_rc, bs) if v_before_last is None else v_before_last
+    V = (voltage_before_last_step(dF, dFdiff, soc_pct, v_rc, bs) if v_before_last is None
+         else v_before_last)  # fmt: skip
     V = _newton_step(V, dF, dFdiff, emf_v(soc_pct, v_rc, bs), r0_pack_ohm(soc_pct, bs), bs)
     P, _ = _power_and_slope(dF, dFdiff, V, bs)
     return V, P / V, effective_throttle(dF, V, bs), effective_throttle(dFdiff, V, bs)

@@ -20,6 +20,7 @@ import pandas as pd
 
 from ..io.atomic import write_text
 from ..vehicle import quaternion as quat
+from ..vehicle.model import IP
 
 MAX_POINTS = 4000  # plant samples kept per series (decimated beyond)
 
@@ -79,7 +80,7 @@ def report_data(
             preds.append(None)
             continue
         px = np.asarray(px, float)
-        preds.append({"t": _clean(pt, 4), "p": _clean(px[:, 6:9], 4)})
+        preds.append({"t": _clean(pt, 4), "p": _clean(px[:, IP], 4)})
     return {
         "meta": _finite(meta or {}),
         "metrics": _finite(metrics or {}),

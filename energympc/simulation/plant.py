@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..vehicle.model import ISOC, NX, plant_function
+from ..vehicle.model import IP, IQ, ISOC, NX, plant_function
 from ..vehicle.model import param_vector as _param_vector
 from ..vehicle.parameters import Params
 
@@ -26,8 +26,8 @@ def initial_state(params: Params, position_m=(0.0, 0.0, -1.0), q=(1.0, 0.0, 0.0,
         x0 = initial_state(load_params(), (0.0, 0.0, -1.5))   # hovering height 1.5 m
     """
     x = np.zeros(NX)
-    x[6:9] = position_m
-    x[9:13] = q
+    x[IP] = position_m
+    x[IQ] = q
     x[ISOC] = params.battery["initial_soc_pct"] if soc_pct is None else float(soc_pct)
     return x
 
@@ -67,7 +67,7 @@ class Plant:
         """In place: renormalise the quaternion; below ground (NED z > 0) stop on the ground
         (z = 0, velocities and rates 0) and keep the largest vertical impact speed. True on
         ground contact."""
-        x[9:13] /= np.linalg.norm(x[9:13])
+        x[IQ] /= np.linalg.norm(x[IQ])
         if not x[8] > 0.0:  # (a NaN height is no ground contact)
             return False
         self.max_impact_mps = max(self.max_impact_mps, x[2])

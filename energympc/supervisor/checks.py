@@ -24,7 +24,11 @@ from ..battery import propulsion
 from ..solvers.codegen import compile_functions
 from ..vehicle import quaternion as quat
 from ..vehicle.model import (
+    IP,
+    IPD,
+    IQ,
     ISOC,
+    IV,
     NP,
     NX,
     _effective_throttle_for_thrust,
@@ -111,9 +115,9 @@ class EstimateCheck:
         start = self.start(t) if jump is None else None
         if start is not None:
             x_pred = self.propagate(start[0], start[1], t)
-            dp = np.linalg.norm(x_meas[6:9] - x_pred[6:9])
-            dv = np.linalg.norm(x_meas[0:3] - x_pred[0:3])
-            da = float(quat.angle_error_rad(x_meas[9:13], x_pred[9:13]))
+            dp = np.linalg.norm(x_meas[IP] - x_pred[IP])
+            dv = np.linalg.norm(x_meas[IV] - x_pred[IV])
+            da = float(quat.angle_error_rad(x_meas[IQ], x_pred[IQ]))
             jump = (dp, dv, da)
         if jump is not None:
             dp, dv, da = jump
@@ -178,7 +182,7 @@ class PrimaryCheck:
             px = np.asarray(px, float)
             finite, z_tilt = bool(np.isfinite(px).all()), None
             if finite and px.shape[0]:
-                z_tilt = (px[:, 8].max(), quat.tilt_rad(px[:, 9:13]).max())
+                z_tilt = (px[:, IPD].max(), quat.tilt_rad(px[:, IQ]).max())
         if not finite:
             faults.append("nonfinite_plan")
         elif z_tilt is not None and (

@@ -46,7 +46,7 @@ from ..control.delay import (
     ring_substeps,
 )
 from ..solvers.fastcall import FastFunction
-from ..vehicle.model import NP, NU, NX, NX_BASE, get_model
+from ..vehicle.model import IP, IQ, IV, NP, NU, NX, NX_BASE, get_model
 from .checks import BatteryCheck, landing_voltage_expr
 from .config import SupervisorConfig
 from .shaping import landing_time_s
@@ -62,17 +62,17 @@ RING = 4
 
 def _unit_quaternion(x):
     """x with its quaternion normalised (as :meth:`energympc.control.delay.DelayCompensator.propagate`)."""
-    q = x[9:13]
-    return ca.vertcat(x[:9], q / ca.norm_2(q), x[13:])
+    q = x[IQ]
+    return ca.vertcat(x[: IQ.start], q / ca.norm_2(q), x[IQ.stop :])
 
 
 def jump_distances(x_meas, x_pred):
     """(|p_meas - p_pred| [m], |v_meas - v_pred| [m/s], rotation angle between the attitudes
     [rad]: 2 acos |q_meas . q_pred|, as :func:`energympc.vehicle.quaternion.angle_error_rad`)."""
-    dot = ca.fabs(ca.dot(x_meas[9:13], x_pred[9:13]))
+    dot = ca.fabs(ca.dot(x_meas[IQ], x_pred[IQ]))
     return ca.vertcat(
-        ca.norm_2(x_meas[6:9] - x_pred[6:9]),
-        ca.norm_2(x_meas[0:3] - x_pred[0:3]),
+        ca.norm_2(x_meas[IP] - x_pred[IP]),
+        ca.norm_2(x_meas[IV] - x_pred[IV]),
         2 * ca.acos(ca.fmin(dot, 1.0)),
     )
 
@@ -197,10 +197,6 @@ class StepKernels:
         self._post: dict[tuple[int, int], tuple] = {}
         self._post_last: tuple = (-1, -1, None)
 
-    def post(self, n_rc: int, n: int) -> FastFunction:
-        """The post call for plans of ``n`` nodes of ``14 + n_rc`` states (built once)."""
-        return self._post_buffers(n_rc, n)[0]
-
     def _post_buffers(self, n_rc: int, n: int) -> tuple:
         last = self._post_last  # the plans of a run have one shape: skip the dict
         if last[0] == n_rc and last[1] == n:
@@ -258,7 +254,7 @@ class StepKernels:
         x_hat = x_next = None
         if delay and self._fits[0] == 1.0:
             x_hat = self._x_hat.copy()
-            q = x_hat[9:13]
+            q = x_hat[IQ]
             q /= math.sqrt(q.dot(q))  # np.linalg.norm(q), bit for bit, without its overhead
             if nxt:
                 x_next = self._x_next.copy()

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..control.reference import Reference, TimeSeries
 from ..vehicle import quaternion as quat
+from ..vehicle.model import IP, IPD, IQ
 from .config import SupervisorConfig
 
 
@@ -31,7 +32,7 @@ class Shifted(Reference):
 
     def states(self, t) -> np.ndarray:
         out = self.inner.states(t)
-        out[:, 6:9] += self.offset_m
+        out[:, IP] += self.offset_m
         return out
 
 
@@ -47,7 +48,7 @@ class Clamped(Reference):
 
     def clamp(self, out: np.ndarray) -> np.ndarray:
         """The inner reference's states ``out`` (n, 13) clamped, in place."""
-        below = out[:, 8] > self.z_limit
+        below = out[:, IPD] > self.z_limit
         if below.any():
             out[below, 8] = self.z_limit
             out[below, 2] = np.minimum(out[below, 2], 0.0)
@@ -78,8 +79,8 @@ def landing_time_s(x: np.ndarray, cfg: SupervisorConfig) -> float:
 def landing_reference(t: float, x: np.ndarray, cfg: SupervisorConfig) -> TimeSeries:
     """Hold-and-land from the position and yaw of ``x`` at time ``t`` [s]: hold, descend, flare
     to the ground directly below (the shape-preserving interpolation keeps it monotone)."""
-    p = x[6:9].copy()
-    yaw = float(quat.to_euler(x[9:13])[2])
+    p = x[IP].copy()
+    yaw = float(quat.to_euler(x[IQ])[2])
     flare, t_desc, t_flare = landing_phases(p[2], cfg)
     t1 = t + cfg.land_hold_s
     ts = [t, t1, t1 + t_desc, t1 + t_desc + t_flare]

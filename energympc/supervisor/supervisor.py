@@ -16,7 +16,7 @@ import numpy as np
 from ..control.delay import DelayCompensator
 from ..control.reference import Reference
 from ..errors import FLIGHT_ERRORS, exception_record
-from ..vehicle.model import ISOC, NX, get_model, hover_trim
+from ..vehicle.model import IDF, IDFDIFF, ISOC, NX, get_model, hover_trim
 from ..vehicle.model import param_vector as _param_vector
 from ..vehicle.parameters import Constraints, Params, load_constraints
 from .checks import BatteryCheck, EstimateCheck, PlanCheck, PrimaryCheck
@@ -290,7 +290,7 @@ class Supervisor:
             status = "ok"
         elif self.modes.mode == LANDED:
             u = self.u_trim.copy()
-            u[2] = self.lo[2]  # motors to idle on the ground
+            u[IDF] = self.lo[IDF]  # motors to idle on the ground
             status = "ok"  # landed and idle, as intended
         else:
             w = time.perf_counter()
@@ -325,11 +325,11 @@ class Supervisor:
             return u
         if not (np.all(np.isfinite(u)) and np.all(np.isfinite(x))):
             return u
-        cap = float(get_model().throttle_cap(x, u[3], self.pv,
+        cap = float(get_model().throttle_cap(x, u[IDFDIFF], self.pv,
                                              vmin if math.isfinite(vmin) else -1e3,
                                              imax if math.isfinite(imax) else 1e9)[0])  # fmt: skip
         out = u.copy()
-        out[2] = min(u[2], max(cap, self.lo[2]))
+        out[IDF] = min(u[IDF], max(cap, self.lo[IDF]))
         return out
 
     def _release_ms(self, step_ms: float, p: _Primary) -> float:

@@ -162,20 +162,21 @@ def battery_state(x):
 def operating_point(x, u, p):
     """(V terminal [V], I [A], dF_eff, dFdiff_eff) of the pack and propulsion at (x, u)."""
     soc, v_rc = battery_state(x)
-    return propulsion.operating_point(u, soc, v_rc, battery_symbols(p))
+    return propulsion.operating_point(u[IDF], u[IDFDIFF], soc, v_rc, battery_symbols(p))
 
 
 def voltage_before_last_step(x, u, p):
     """The operating point's voltage iterate before its last Newton step [V] at (x, u)
     (:func:`energympc.battery.propulsion.operating_point`)."""
     soc, v_rc = battery_state(x)
-    return propulsion.voltage_before_last_step(u, soc, v_rc, battery_symbols(p))
+    return propulsion.voltage_before_last_step(u[IDF], u[IDFDIFF], soc, v_rc,
+                                              battery_symbols(p))  # fmt: skip
 
 
 def body_wrench_effective(u, dF_eff, dFdiff_eff, p):
     """Thrust force F^b [N] (eq. 4) and moment M^b [N m] (eq. 5) in the body frame for servo
     commands u[0:2] and effective propulsion commands."""
-    tx, ty = gimbal_angles(u[0], u[1], p)
+    tx, ty = gimbal_angles(u[IDR], u[IDP], p)
     o = thrust_direction(tx, ty)
     T = thrust_magnitude(dF_eff, p)
     F = -o * T
@@ -207,7 +208,7 @@ def dynamics(x, u, p, w, v_before_last=None):
     v, om, q = x[IV], x[IW], x[IQ]
     soc, v_rc = battery_state(x)
     bs = battery_symbols(p)
-    _, cur, de, dd = propulsion.operating_point(u, soc, v_rc, bs, v_before_last)
+    _, cur, de, dd = propulsion.operating_point(u[IDF], u[IDFDIFF], soc, v_rc, bs, v_before_last)
     F_b, M_b = body_wrench_effective(u, de, dd, p)
     m = p[PI["mass_kg"]]
     J = ca.diag(ca.vertcat(p[PI["jxx"]], p[PI["jyy"]], p[PI["jzz"]]))
@@ -295,14 +296,14 @@ def get_model(n_rc: int = MAX_RC) -> Model:
         wrench_bench=ca.Function(
             "tvc_wrench_bench",
             [u, p],
-            [*body_wrench_effective(u, u[2], u[3], p)],
+            [*body_wrench_effective(u, u[IDF], u[IDFDIFF], p)],
             ["u", "p"],
             ["F_b", "M_b"],
         ),  # fmt: skip
         current_bench=ca.Function(
             "tvc_current_bench",
             [u, p],
-            [propulsion.bench_power_w(u[2], u[3], battery_symbols(p)) / p[PI["v_ref_v"]]],
+            [propulsion.bench_power_w(u[IDF], u[IDFDIFF], battery_symbols(p)) / p[PI["v_ref_v"]]],
         ),  # fmt: skip
         throttle_cap=ca.Function("tvc_throttle_cap", [x, d_diff, p, v_min, i_max], [*cap]),
     )
