@@ -37,6 +37,7 @@ TYTO = (
     "Time (s),{esc},Torque (N·m),Thrust (gf),Voltage (V),Current (A),"
     "Motor Electrical Speed (RPM),Electrical Power (W),App message,"
 )
+ESC_US = "ESC signal (µs)"
 NOTE = "# SYNTHETIC (energympc tests/data/make_reader_cases.py): {what}\n"
 
 
@@ -78,10 +79,9 @@ def write_text(path: Path, text: str, encoding="utf-8"):
     path.write_bytes(text.encode(encoding))
 
 
-def main() -> None:
-    OUT.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(0)
-    esc_us = "ESC signal (µs)"
+def bench_cases(rng) -> None:
+    """Cases 1-4: thrust-stand exports in the RCbenchmark/Tyto layout: blank commands, DShot,
+    header-less text, cp1252."""
 
     # 1. blank command cells before the ESC starts (the GUI logs before the script runs)
     dF = steps()
@@ -91,7 +91,7 @@ def main() -> None:
     write_text(
         OUT / "SYNTHETIC_blank_commands.csv",
         NOTE.format(what="4 rows with a blank ESC cell before the ESC starts")
-        + TYTO.format(esc=esc_us)
+        + TYTO.format(esc=ESC_US)
         + "\n"
         + "\n".join(tyto_lines(t, cmd, cur, V, thr, rpm))
         + "\n",
@@ -137,17 +137,20 @@ def main() -> None:
         encoding="cp1252",
     )
 
+
+def bench_variants(rng) -> None:
+    """Cases 5-8: sweeps, a tare offset, a supply in current limit, a wide ESC range."""
     # 5. three sweeps separated by blank lines, header repeated, time restarting
     blocks = []
     for k in range(3):
         dF = np.linspace(0, 1, 11)
         t, cur, V, thr, rpm = bench_rows(dF, rng)
-        head = TYTO.format(esc=esc_us) + "\n" if k else ""
+        head = TYTO.format(esc=ESC_US) + "\n" if k else ""
         blocks.append(head + "\n".join(tyto_lines(t, list(1000 + 1000 * dF), cur, V, thr, rpm)))
     write_text(
         OUT / "SYNTHETIC_sweeps.csv",
         NOTE.format(what="3 sweeps, blank lines between them, time restarts")
-        + TYTO.format(esc=esc_us)
+        + TYTO.format(esc=ESC_US)
         + "\n"
         + "\n\n".join(blocks)
         + "\n",
@@ -159,7 +162,7 @@ def main() -> None:
     write_text(
         OUT / "SYNTHETIC_tare.csv",
         NOTE.format(what="thrust tare offset +15 gf at zero command")
-        + TYTO.format(esc=esc_us)
+        + TYTO.format(esc=ESC_US)
         + "\n"
         + "\n".join(tyto_lines(t, list(1000 + 1000 * dF), cur, V, thr, rpm))
         + "\n",
@@ -171,7 +174,7 @@ def main() -> None:
     write_text(
         OUT / "SYNTHETIC_supply_limit.csv",
         NOTE.format(what="bench supply current limit 30 A: voltage collapse")
-        + TYTO.format(esc=esc_us)
+        + TYTO.format(esc=ESC_US)
         + "\n"
         + "\n".join(tyto_lines(t, list(1000 + 1000 * dF), cur, V, thr, rpm))
         + "\n",
@@ -184,12 +187,15 @@ def main() -> None:
     write_text(
         OUT / "SYNTHETIC_wide_pulse.csv",
         NOTE.format(what="pulses 900-2100 us (ESC calibrated 900-2100 us)")
-        + TYTO.format(esc=esc_us)
+        + TYTO.format(esc=ESC_US)
         + "\n"
         + "\n".join(tyto_lines(t, list(pulse), cur, V, thr, rpm))
         + "\n",
     )
 
+
+def discharge_case(rng) -> None:
+    """Case 9: a battery pulse test on the bench."""
     # 9. battery discharge/pulse test on the bench (time, current, voltage)
     t = np.arange(0.0, 600.0, 1.0)
     i_load = np.where((t // 60) % 2 == 1, 20.0, 2.0)  # 60 s pulses of 20 A, 2 A between
@@ -204,13 +210,15 @@ def main() -> None:
     write_text(
         OUT / "SYNTHETIC_discharge.csv",
         NOTE.format(what="4S pack pulse test: 20 A / 2 A every 60 s, 600 s")
-        + TYTO.format(esc=esc_us)
+        + TYTO.format(esc=ESC_US)
         + "\n"
         + "\n".join(lines)
         + "\n",
     )
 
-    # ---- flight logs -------------------------------------------------------------------
+
+def flight_logs(rng) -> None:
+    """PX4 ULog and ArduPilot DataFlash flight logs (binary, text, old firmware, no battery)."""
     tb = np.arange(0.0, 300.0, 0.5)  # battery messages at 2 Hz
     thr_cmd = 0.45 + 0.1 * np.sin(2 * np.pi * tb / 20.0)
     i_fl = current(thr_cmd) + rng.normal(0, 0.05, len(tb))
@@ -287,6 +295,15 @@ def main() -> None:
     )
     # a log without battery messages
     write_dataflash(OUT / "SYNTHETIC_no_battery.bin", {"RCOU": msgs["RCOU"]})
+
+
+def main() -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)  # one stream, drawn in file order: the files stay the same
+    bench_cases(rng)
+    bench_variants(rng)
+    discharge_case(rng)
+    flight_logs(rng)
 
 
 if __name__ == "__main__":
