@@ -141,6 +141,37 @@ def _pd(rng, n, cond=1e2):
     return (Q * np.logspace(0, -np.log10(cond), n)) @ Q.T
 
 
+def _soften(qp: OCPQP, rng, N: int, nx: int, nu: int) -> None:
+    """Out-of-reach soft state bounds, hard input bounds, and every state bound and general
+    row soft (L1 + L2, pure L1 or pure L2), coupling rows too."""
+    soft_rows = []
+    # targets out of reach: soft lower bounds far above what the hard inputs allow
+    for k in range(1, N + 1):
+        if rng.random() < 0.5:
+            i = int(rng.integers(nx))
+            qp.idxbx[k] = np.append(qp.idxbx[k], i).astype(np.int32)
+            qp.lbx[k] = np.append(qp.lbx[k], rng.uniform(3, 20))
+            qp.ubx[k] = np.append(qp.ubx[k], np.inf)
+    for k in range(N):
+        qp.idxbu[k] = np.arange(nu, dtype=np.int32)
+        qp.lbu[k], qp.ubu[k] = -0.3 * np.ones(nu), 0.3 * np.ones(nu)
+    nr = qp.nrows
+    # every state bound and general row soft (the input bounds stay hard), coupling too
+    for k in range(N + 1):
+        o = qp.row_offset(k)
+        nbx, nbu, ngk = qp.stage_rows(k)
+        soft_rows += list(range(o, o + nbx)) + list(range(o + nbx + nbu, o + nbx + nbu + ngk))
+    soft_rows += list(range(nr - qp.ncpl, nr))
+    ns = len(soft_rows)
+    kind = rng.integers(0, 3, ns)  # 0: L1 + L2, 1: pure L1, 2: pure L2
+    qp.soft = np.array(soft_rows, dtype=np.int32)
+    # L1 weights log-uniform up to 1e4 (the NMPC's exact-penalty rho is 1e4)
+    qp.zl = np.where(kind == 2, 0.0, 10 ** rng.uniform(-0.3, 4, ns))
+    qp.zu = np.where(kind == 2, 0.0, 10 ** rng.uniform(-0.3, 4, ns))
+    qp.Zl = np.where(kind == 1, 0.0, rng.uniform(0.5, 20, ns))
+    qp.Zu = np.where(kind == 1, 0.0, rng.uniform(0.5, 20, ns))
+
+
 def random_qp(seed: int, family: str) -> OCPQP:
     rng = np.random.default_rng(seed)
     N = int(rng.integers(2, 9))
@@ -223,34 +254,8 @@ def random_qp(seed: int, family: str) -> OCPQP:
         Cc[:, :nx] = 0
         qp.Cc, qp.lc = Cc, np.full(ncpl, -np.inf)
         qp.uc = rng.uniform(0.0, 0.5, ncpl) * np.abs(Cc).sum(axis=1) * 0.3
-    soft_rows = []
     if family in ("soft", "coupling"):
-        nr = qp.nrows
-        # targets out of reach: soft lower bounds far above what the hard inputs allow
-        for k in range(1, N + 1):
-            if rng.random() < 0.5:
-                i = int(rng.integers(nx))
-                qp.idxbx[k] = np.append(qp.idxbx[k], i).astype(np.int32)
-                qp.lbx[k] = np.append(qp.lbx[k], rng.uniform(3, 20))
-                qp.ubx[k] = np.append(qp.ubx[k], np.inf)
-        for k in range(N):
-            qp.idxbu[k] = np.arange(nu, dtype=np.int32)
-            qp.lbu[k], qp.ubu[k] = -0.3 * np.ones(nu), 0.3 * np.ones(nu)
-        nr = qp.nrows
-        # every state bound and general row soft (the input bounds stay hard), coupling too
-        for k in range(N + 1):
-            o = qp.row_offset(k)
-            nbx, nbu, ngk = qp.stage_rows(k)
-            soft_rows += list(range(o, o + nbx)) + list(range(o + nbx + nbu, o + nbx + nbu + ngk))
-        soft_rows += list(range(nr - qp.ncpl, nr))
-        ns = len(soft_rows)
-        kind = rng.integers(0, 3, ns)  # 0: L1 + L2, 1: pure L1, 2: pure L2
-        qp.soft = np.array(soft_rows, dtype=np.int32)
-        # L1 weights log-uniform up to 1e4 (the NMPC's exact-penalty rho is 1e4)
-        qp.zl = np.where(kind == 2, 0.0, 10 ** rng.uniform(-0.3, 4, ns))
-        qp.zu = np.where(kind == 2, 0.0, 10 ** rng.uniform(-0.3, 4, ns))
-        qp.Zl = np.where(kind == 1, 0.0, rng.uniform(0.5, 20, ns))
-        qp.Zu = np.where(kind == 1, 0.0, rng.uniform(0.5, 20, ns))
+        _soften(qp, rng, N, nx, nu)
     return qp
 
 
