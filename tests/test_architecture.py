@@ -75,3 +75,16 @@ def test_import_contracts_are_kept():
                        cwd=Path(__file__).resolve().parents[1])  # fmt: skip
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert "0 broken" in r.stdout
+
+
+def test_no_dead_code_in_the_library():
+    """The issue's vulture command (its whitelist is [tool.vulture] in pyproject.toml) reports
+    nothing in energympc/."""
+    exe = shutil.which("vulture")
+    if exe is None:
+        pytest.fail("vulture (in the test extra) is not installed")
+    trees = ["energympc", "tests", "examples", "benchmarks", "scripts", "studies", "identification"]
+    r = subprocess.run([exe, *trees, "--min-confidence", "60"], capture_output=True, text=True,
+                       cwd=Path(__file__).resolve().parents[1])  # fmt: skip
+    found = [ln for ln in r.stdout.splitlines() if ln.startswith("energympc/")]
+    assert found == [], "\n".join(found)
