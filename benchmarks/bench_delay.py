@@ -23,8 +23,8 @@ import numpy as np
 
 def _run(nmpc, params, constraints, man, duration, delay_s, compensate, seed):
     from energympc.control.delay import DelayCompensated
-    from energympc.control.nmpc import closed_loop_cost
     from energympc.simulation import simulate
+    from energympc.simulation.cost import closed_loop_cost
 
     ctrl = nmpc
     if compensate:

@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from energympc.bench.case import benchmark_case
-from energympc.control.nmpc import NMPCController, stage_cost_numeric
+from energympc.control.nmpc import NMPCController
 from energympc.errors import InputError
 from energympc.ocp import MultipleShootingOCP, NMPCConfig, RadauOCP
+from energympc.simulation.cost import stage_cost_numeric
 from energympc.solvers.ipopt import IpoptSolver
 from energympc.vehicle import model as M
 from energympc.vehicle.parameters import load_params

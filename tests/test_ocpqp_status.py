@@ -14,7 +14,7 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from energympc.solvers.ocpqp import OCPQP, Solver, solve
+from energympc.solvers.ocpqp import OCPQP, STATUS, Solver, solve
 
 
 def integrator(N=5, nx=2, nu=1, seed=0, **kw) -> OCPQP:
@@ -68,6 +68,25 @@ def test_max_iter_with_a_cap_of_one():
     capped = solve(qp, max_iter=1)
     assert capped.status == "max_iter" and capped.iterations == 1
     assert np.max(np.abs(capped.u - full.u)) > 1e-6  # one step is not the solution
+
+
+def test_tolerance_option_sets_every_test_and_is_met():
+    """``solve(tol=...)`` sets the four stopping tests of ocpqp.h (stationarity, dynamics,
+    inequalities, complementarity): a loose one stops earlier, each residual within it; the
+    status code is the C return value behind the status name."""
+    qp = with_input_box(integrator(N=8, seed=1), -0.2, 0.2)
+    s = Solver(qp)
+    tight = s.solve(qp)
+    o = s.opts
+    assert (o.tol_stat, o.tol_eq, o.tol_ineq, o.tol_comp) == (1e-9, 1e-10, 1e-10, 1e-10)
+    loose = s.solve(qp, tol=1e-3)
+    assert (o.tol_stat, o.tol_eq, o.tol_ineq, o.tol_comp) == (1e-3,) * 4
+    assert tight.status_code == loose.status_code == 0 and loose.status == "ok"
+    assert loose.iterations < tight.iterations
+    assert loose.residuals["comp"] <= 1e-3 and tight.residuals["comp"] <= 1e-10
+    assert max(loose.residuals["comp"], loose.residuals["stat"]) > 1e-9  # stopped before
+    capped = s.solve(qp, max_iter=1)
+    assert capped.status_code == 1 and STATUS[capped.status_code] == capped.status
 
 
 def test_infeasible_crossed_bounds_and_unreachable_state():

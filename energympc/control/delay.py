@@ -10,12 +10,12 @@ and solving the OCP from x_hat(t + d) (at reference time t + d) makes the first 
 act on the state it was planned for. The same propagation serves the supervisor as dead reckoning
 (a non-finite state estimate) and as a one-step model-consistency check.
 
-Integration: :func:`energympc.vehicle.model.rk4` (through ``get_model().step``) on piecewise-constant
-inputs, split at every instant a sent command takes effect, sub-steps of at most ``max_step_s``;
-the wind is unknown to the controller and taken as zero. A prediction may also be cut at a
-given instant: the supervisor cuts x_hat's at the next measurement time t + T (the delay is
-longer than a period, so the inputs up to there are known too) and its next jump check
-compares with the state there, instead of integrating that interval again.
+Integration: :func:`energympc.vehicle.model.rk4` (through ``get_model().step``) on
+piecewise-constant inputs, split at every instant a sent command takes effect, sub-steps of at
+most ``max_step_s``; the wind is unknown to the controller and taken as zero. A prediction may
+also be cut at a given instant: the supervisor cuts x_hat's at the next measurement time t + T
+(the delay is longer than a period, so the inputs up to there are known too) and its next jump
+check compares with the state there, instead of integrating that interval again.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from ..solvers.fastcall import FastFunction
-from ..vehicle.model import ISOC, NP, NU, NX, get_model, hover_trim
+from ..vehicle.model import IQ, ISOC, NP, NU, NX, get_model, hover_trim
 from ..vehicle.model import param_vector as _param_vector
 from ..vehicle.parameters import Params
 
@@ -310,7 +310,7 @@ class DelayCompensator:
             fill_segments(steps[i : i + _SEGMENTS], U, DT)
             fc.call()
         x = xn.copy()
-        x[9:13] /= np.linalg.norm(x[9:13])
+        x[IQ] /= np.linalg.norm(x[IQ])
         return x
 
     def predict(self, t: float, x_meas: np.ndarray,

@@ -47,29 +47,53 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import time
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
-from ..errors import InputError
-from ..ocp import NMPCConfig, build_ocp, l_nc
+from ..errors import FLIGHT_ERRORS, InputError
+from ..ocp import NMPCConfig, build_ocp
+from ..ocp.config import SCALE_KEYS
 from ..solvers.codegen import DEFAULT_FLAGS
 from ..solvers.fastcall import FastFunction
 from ..vehicle import model as M
 from ..vehicle.parameters import Constraints, Params, load_params
 from .reference import Reference
+from .warm_start import shift_active, shift_plan
 
-__all__ = ["NMPCConfig", "NMPCController", "closed_loop_cost", "stage_cost_numeric"]
+__all__ = ["NMPCConfig", "NMPCController"]
 
 _EXTRA_OPTIONS = {"control_rate_hz", "delay_s"}  # accepted from the controller registry
+MAX_ITERATIONS = 10_000  # SQP iterations of one step (converged mode, cold start): a bound
+
+
+def _check_options(tol, max_iter, rti_init_iterations) -> None:
+    """The solver options, checked when the controller is made (a bad one would fail every
+    step: the C loop refuses it at the first)."""
+    if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not 0 < tol < math.inf:
+        raise InputError(f"NMPC: option 'tol': expected a positive number, got {tol!r}")
+    for name, v in (("max_iter", max_iter), ("rti_init_iterations", rti_init_iterations)):
+        if name == "max_iter" and v is None:
+            continue
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, numbers.Integral)
+            or not (1 <= v <= MAX_ITERATIONS)
+        ):
+            raise InputError(
+                f"NMPC: option '{name}': expected an integer in [1, {MAX_ITERATIONS}], got {v!r}"
+            )
 
 
 class NMPCController:
     """NMPC with ``solver`` "embedded" (real-time SQP, multiple shooting only) or "ipopt";
     ``mode`` "rti" (one SQP iteration per step) or "converged"; ``warm`` (IPOPT) shifts the
-    previous solution, otherwise IPOPT starts every step from the hover guess."""
+    previous solution, otherwise IPOPT starts every step from the hover guess. ``options``: config
+    fields; ``w_energy`` among them is the normalised weight of
+    :meth:`NMPCConfig.with_energy_weight` (scales of the first OCP unless given)."""
 
     def __init__(
         self,
@@ -87,10 +111,14 @@ class NMPCController:
     ):
         if isinstance(config, Params):  # registry form: NMPCController(params, constraints)
             params, config = config, None
-        if config is None:
-            config = NMPCConfig.from_constraints(constraints)
         extra = {k: v for k, v in options.items() if k not in _EXTRA_OPTIONS}
-        config = config.replace(**extra) if extra else config
+        if config is None:
+            config = NMPCConfig.from_constraints(constraints, **extra)
+        elif "w_energy" in extra:  # a weight: the same meaning as in from_constraints
+            scales = {k: extra.pop(k) for k in SCALE_KEYS if k in extra}
+            config = config.with_energy_weight(extra.pop("w_energy"), **scales).replace(**extra)
+        elif extra:
+            config = config.replace(**extra)
         config.validate()
         if solver not in ("embedded", "ipopt"):
             raise InputError(f"NMPC: solver '{solver}': expected 'embedded' or 'ipopt'")
@@ -98,14 +126,17 @@ class NMPCController:
             raise InputError(f"NMPC: mode '{mode}': expected 'rti' or 'converged'")
         if solver == "embedded" and config.transcription != "multiple_shooting":
             raise InputError("NMPC: the embedded solver needs transcription 'multiple_shooting'")
+        _check_options(tol, max_iter, rti_init_iterations)
         self.solver_kind, self.mode, self.warm = solver, mode, warm
-        self.tol, self.rti_init_iterations = tol, rti_init_iterations
-        self.max_iter = max_iter or (1 if mode == "rti" else 100)
+        self.tol, self.rti_init_iterations = float(tol), int(rti_init_iterations)
+        self.max_iter = int(max_iter or 100)  # the converged SQP's (RTI: one iteration a step)
         self.cfg = config
+        self._auto = config.scales_pending  # scales this tuning takes from the first OCP
         self.params = params or load_params()
         self.pv = M.param_vector(self.params)
         self._build()
         self.reset(None)
+        self._push_config()
 
     # construction / tuning ---------------------------------------------------------------------
     def _build(self):
@@ -116,11 +147,11 @@ class NMPCController:
 
             self.solver = RTISolver(self.ocp)
             self.solver_name = "sqp-rti/riccati-pdas"
-        elif self.solver_kind == "embedded":
+        elif self.solver_kind == "embedded":  # the converged SQP (the RTI is the C loop)
             from ..solvers.embedded import EmbeddedSolver
 
             self.solver = EmbeddedSolver(self.ocp)
-            self.solver_name = f"sqp-{self.mode}/riccati-pdas"
+            self.solver_name = "sqp-converged/riccati-pdas"
         else:
             from ..solvers.ipopt import IpoptSolver
 
@@ -146,23 +177,23 @@ class NMPCController:
                 _pack_operating(k)
 
     def update_tuning(self, **changes) -> None:
-        """Change config fields (weights, bounds, horizon_s, energy options: no rebuild;
-        nodes, rk4_substeps, transcription, radau_degree, battery_rc_states: rebuild)."""
-        self.cfg = self.cfg.replace(**changes)
-        self._dirty = True
+        """Change config fields as they are (weights, bounds, horizon_s, energy options: no
+        rebuild; nodes, rk4_substeps, transcription, radau_degree, battery_rc_states: rebuild).
+        Checked here: a bad value raises :class:`InputError` naming the key, and the config in
+        use stays. A scale set to None is taken from the next step's OCP (the first after a
+        reset)."""
+        cfg = self.cfg.replace(**changes)
+        auto = set(self._auto)
+        for k in SCALE_KEYS:
+            if k in changes:
+                (auto.add if changes[k] is None else auto.discard)(k)
+        self.cfg, self._auto, self._dirty = cfg, tuple(k for k in SCALE_KEYS if k in auto), True
         if tuple(getattr(self.cfg, k) for k in NMPCConfig.STRUCTURAL) != self._structure:
             self._build()
             self.reset(None)
         else:
             self._prepare_limits()
-
-    def update_model(self, params: Params | np.ndarray) -> None:
-        """Use other model parameters in the OCP (a runtime parameter: no rebuild)."""
-        pv = M.param_vector(params) if isinstance(params, Params) else np.asarray(params, float)
-        if pv.shape != (M.NP,) or not np.all(np.isfinite(pv)):
-            raise InputError(f"NMPC: model parameter vector expected {M.NP} finite values")
-        self.pv = pv
-        self._dirty = True
+        self._push_config()
 
     def reset(self, x0=None, t0: float = 0.0) -> None:
         self._dirty = True
@@ -172,6 +203,8 @@ class NMPCController:
         self._act = np.zeros(self.ocp.N * M.NU, dtype=np.int32)
         self._lam = np.zeros(self.ocp.N + 2)
         self._bounds_set = None  # input bounds last pushed into the C loop (battery limits)
+        if self._auto:  # a new run: its first OCP gives the scales again
+            self.cfg = self.cfg.replace(**dict.fromkeys(self._auto))
 
     @property
     def _plan(self):
@@ -193,6 +226,38 @@ class NMPCController:
                                   tol=self.tol)  # fmt: skip
             self._dirty = False
             self._bounds_set = None  # configure set the config's input bounds
+
+    def _push_config(self) -> None:
+        """The C loop takes the tuning when it is set, so that a value its setters refuse is an
+        error here, not a failure of every step after (scales still to be taken: at the step)."""
+        if self.cfg.scales_pending:
+            return
+        try:
+            self.sync_c()
+        except ValueError as e:
+            raise InputError(f"NMPC: the tuning {e}") from None
+
+    def _take_scales(self, t: float, x: np.ndarray, reference: Reference) -> bool:
+        """The pending scales (``cfg.track_scale`` / ``energy_scale`` None) from this OCP,
+        tracking-only (:func:`energympc.control.tuning.first_ocp_scales`); False if it failed
+        (the scales stay pending)."""
+        from .tuning import FirstOCPFailed, first_ocp_scales
+
+        spec, auto, pending = self.cfg, self._auto, self.cfg.scales_pending
+        self._auto = ()  # the inner reset must not clear the scales it sets
+        try:
+            scales = first_ocp_scales(self, reference, x, t, spec.energy_measure)
+        except FirstOCPFailed:
+            scales = None
+        finally:
+            self._auto = auto
+        if scales is None:
+            self.cfg = spec
+        else:
+            self.cfg = spec.replace(**{k: scales[k] for k in pending})
+        self._dirty = True
+        self._push_config()
+        return scales is not None
 
     # helpers ------------------------------------------------------------------------------------
     def parameters(self, t: float, reference: Reference) -> np.ndarray:
@@ -217,7 +282,9 @@ class NMPCController:
             cap = float(self._caps(np.asarray(x, float)[None, :], np.zeros(1), vmin, imax)[0])
         else:
             X, U = self.ocp.unpack(plan[1])
-            dd = np.concatenate([U[:1, 3], U[:, 3], U[-1:, 3]])  # the present state, the nodes
+            dd = np.concatenate(
+                [U[:1, M.IDFDIFF], U[:, M.IDFDIFF], U[-1:, M.IDFDIFF]]
+            )  # the present state, the nodes
             if X.shape[1] == len(x):  # one call for the present state and the plan's nodes
                 caps = self._caps(np.vstack([x, X]), dd, vmin, imax)
             else:  # a reduced OCP: the measurement has the plant's RC voltages
@@ -229,7 +296,7 @@ class NMPCController:
         lo = np.array(cfg.u_lower, float)
         hi = np.array(cfg.u_upper, float)
         if math.isfinite(cap):
-            hi[2] = min(hi[2], max(cap, lo[2]))
+            hi[M.IDF] = min(hi[M.IDF], max(cap, lo[M.IDF]))
         return lo, hi, cap
 
     def _caps(self, X: np.ndarray, dd: np.ndarray, vmin: float, imax: float) -> np.ndarray:
@@ -256,22 +323,14 @@ class NMPCController:
         info["battery_slack_a"] = max(0.0, cur - cfg.i_max_a)
 
     def _shifted(self, t: float):
-        """Previous plan moved to start at ``t``; None if there is none."""
+        """Previous plan moved to start at ``t`` (:func:`.warm_start.shift_plan`; collocation:
+        the previous solution as is); None if there is none."""
         if self._plan is None:
             return None
         t_prev, w_prev = self._plan
         if self.cfg.transcription != "multiple_shooting":
-            return w_prev  # collocation: previous solution as is
-        o, h = self.ocp, self.cfg.h
-        X, U = o.unpack(w_prev)
-        # node k of the new plan is at t + k h = t_prev + (s + k) h with s = (t - t_prev) / h
-        pos = np.clip((t - t_prev) / h + np.arange(o.N + 1), 0.0, o.N)
-        i0 = np.minimum(pos.astype(int), o.N - 1)
-        f = (pos - i0)[:, None]
-        Xs = X[i0] * (1.0 - f) + X[i0 + 1] * f
-        Xs[:, M.IQ] /= np.linalg.norm(Xs[:, M.IQ], axis=1, keepdims=True)
-        Us = U[np.minimum((pos[:-1] + 1e-9).astype(int), o.N - 1)]
-        return o.pack_w(Xs, Us)
+            return w_prev
+        return shift_plan(self.ocp, w_prev, t_prev, t, self.cfg.h)
 
     def _measured(self, x) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(the OCP's state, the measurement) from the plant's full state (16) or the OCP's
@@ -300,19 +359,8 @@ class NMPCController:
         return np.clip(u, self.cfg.u_lower, self.cfg.u_upper)
 
     def _shift_active(self, t: float):
-        if self._plan is None:
-            return
-        s = int(round((t - self._plan[0]) / self.cfg.h))
-        if s <= 0:
-            return
-        N, nu = self.ocp.N, M.NU
-        s = min(s, N)
-        act = self._act.reshape(N, nu)
-        act[:-s] = act[s:].copy()
-        act[-s:] = act[-s - 1] if s < N else 0
-        g = self._lam[:N]
-        g[:-s] = g[s:].copy()
-        g[-s:] = 0.0
+        if self._plan is not None:
+            shift_active(self._act, self._lam, self._plan[0], t, self.cfg.h)
 
     def plan_cost_terms(self, info: dict, reference: Reference) -> tuple[float, float]:
         """(J_track, J_energy) of the plan a step returned (``info``), under the current tuning:
@@ -333,6 +381,10 @@ class NMPCController:
         preemption a shared machine adds), iterations, cost (the SQP's cost at its last
         linearisation point; for IPOPT the optimum), predicted_x/u/t, and for the embedded
         solver prep_ms / feedback_ms (the two RTI phases) and qp_iterations."""
+        if self.cfg.scales_pending and not self._take_scales(t, x, reference):
+            self._cpu0 = time.process_time()
+            info = {"mode": self.mode, "solver": self.solver_name, "ocp_nx": self.ocp.nx}
+            return self._fail(t, time.perf_counter(), "scales_failed", info)
         t0 = time.perf_counter()
         self._cpu0 = time.process_time()
         if self._c_rti:
@@ -349,25 +401,18 @@ class NMPCController:
         if limited is not None:  # the same config with the throttle bound of this step
             cfg = dataclasses.replace(cfg, u_upper=tuple(limited[1]))
             info["throttle_cap"] = limited[2]
-        if self.solver_kind == "embedded":
-            cold = self._plan is None
-            if not cold:
-                self._shift_active(t)
-            n_iter = self.rti_init_iterations if (cold and self.mode == "rti") else self.max_iter
+        if self.solver_kind == "embedded":  # the converged SQP (the RTI is _step_c)
+            self._shift_active(t)
             try:
                 r = self.solver.solve(x, P, cfg, guess, self._act, self._lam,
-                                      max_iter=n_iter, tol=self.tol,
-                                      exact=self.mode == "converged")  # fmt: skip
-            except Exception as e:  # never let a solver exception reach the actuators ...
+                                      max_iter=self.max_iter, tol=self.tol)  # fmt: skip
+            except FLIGHT_ERRORS as e:  # never let a solver failure reach the actuators ...
                 from ..errors import exception_record
 
                 # ... but it is a bug, not a QP failure: record it with its traceback
                 # (re-raised under ENERGYMPC_STRICT=1, as in the test suite)
                 info["traceback"] = exception_record(e)
                 return self._fail(t, t0, f"exception:{e.__class__.__name__}", info)
-            # the cold start of RTI may stop before tol: a usable plan all the same
-            if cold and self.mode == "rti" and r["status"] == "max_iter":
-                r["status"], r["ok"] = "ok", bool(np.all(np.isfinite(r["w"])))
             info.update(prep_ms=r["prep_ms"], feedback_ms=r["feedback_ms"],
                         qp_iterations=r["qp_iterations"])  # fmt: skip
             if r["ok"]:
@@ -410,7 +455,7 @@ class NMPCController:
                 self._push_bounds(np.array(self.cfg.u_lower), np.array(self.cfg.u_upper))
                 self._bounds_set = None
             code = S.step(t, x, reference.states(t + self.ocp.ref_times(self.cfg.h)))
-        except Exception as e:  # as in the Python path: recorded as a bug, never flown
+        except FLIGHT_ERRORS as e:  # as in the Python path: recorded, never flown
             from ..errors import exception_record
 
             info["traceback"] = exception_record(e)
@@ -461,8 +506,8 @@ class NMPCController:
 @lru_cache(maxsize=8)
 def _throttle_cap_map(n_rc: int, n: int) -> FastFunction:
     """The model's throttle cap (dF only) over the ``n`` nodes of a plan, compiled once per
-    shape (cached by :mod:`energympc.solvers.codegen`), called on preallocated buffers: evaluated every
-    step with battery limits, where a call through CasADi costs ~60 us."""
+    shape (cached by :mod:`energympc.solvers.codegen`), called on preallocated buffers:
+    evaluated every step with battery limits, where a call through CasADi costs ~60 us."""
     f = M.get_model(n_rc).throttle_cap
     x, dd = ca.SX.sym("x", f.size1_in(0), n), ca.SX.sym("dd", n)
     p, vmin, imax = ca.SX.sym("p", M.NP), ca.SX.sym("vmin"), ca.SX.sym("imax")
@@ -481,38 +526,3 @@ def _pack_operating(n_rc: int) -> FastFunction:
     g = ca.Function(f"nmpc_pack_operating_{n_rc}", [x, u, p], [V, cur], ["x", "u", "p"],
                     ["V", "I"])  # fmt: skip
     return FastFunction(g, flags=DEFAULT_FLAGS)
-
-
-@lru_cache(maxsize=8)
-def _stage_cost_map(n: int) -> ca.Function:
-    """l(x, u) and l_nc(x) of the OCP (eq. 16-19, :func:`energympc.ocp.l_nc`) mapped over n rows."""
-    x, u = ca.SX.sym("x", M.NX), ca.SX.sym("u", M.NU)
-    xref, Q = ca.SX.sym("xref", 13), ca.SX.sym("Q", 13)
-    R, u_s = ca.SX.sym("R", M.NU), ca.SX.sym("u_s", M.NU)
-    lnc = l_nc(x, xref, Q)
-    du = u - u_s
-    f = ca.Function("stage_cost", [x, u, xref, Q, R, u_s], [lnc + ca.dot(R * du, du), lnc])
-    return f.map(n)
-
-
-def stage_cost_numeric(x, u, x_ref, cfg: NMPCConfig):
-    """l(x, u) and l_nc(x) of eq. 16-19, vectorised over rows of x (n, NX), u (n, 4), x_ref
-    (n, 13); the OCP's own symbolic cost, evaluated numerically."""
-    x, u, x_ref = np.atleast_2d(x), np.atleast_2d(u), np.atleast_2d(x_ref)
-    f = _stage_cost_map(x.shape[0])
-    l, lnc = f(x[:, : M.NX].T, u.T, x_ref.T, np.asarray(cfg.Q, float), np.asarray(cfg.R, float),
-               np.asarray(cfg.u_s, float))  # fmt: skip
-    return np.asarray(l).ravel(), np.asarray(lnc).ravel()
-
-
-def closed_loop_cost(df, reference: Reference, cfg: NMPCConfig) -> float:
-    """Closed-loop cost of a simulated run, the same for every controller: the OCP's cost along
-    the plant trajectory, sum_i dt l(x_i, u_i) over the plant samples (inputs as applied) plus
-    mayer_factor * l_nc(x_end)."""
-    t = df["t_s"].to_numpy()
-    x = df[list(M.STATE_NAMES)].to_numpy()
-    u = df[list(M.INPUT_NAMES)].to_numpy()
-    ref = reference.states(t)
-    l, lnc = stage_cost_numeric(x, u, ref, cfg)
-    dt = np.diff(t)
-    return float(np.sum(dt * l[:-1]) + cfg.mayer_factor * lnc[-1])

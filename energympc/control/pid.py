@@ -47,6 +47,9 @@ import numpy as np
 from ..errors import InputError
 from ..vehicle import quaternion as quat
 from ..vehicle.model import (
+    IDF,
+    IDFDIFF,
+    IP,
     IQ,
     IV,
     IW,
@@ -250,31 +253,57 @@ class CascadedPID:
         # Remove it, or the prediction is biased and stalls the integrators it relies on.
         h = self.delay_s
         xs[IV] -= self._s.i_v * h
-        xs[6:9] -= 0.5 * self._s.i_v * h * h
+        xs[IP] -= 0.5 * self._s.i_v * h * h
         xs[IW] -= self._s.i_w * h
         return xs
 
     def _compute(self, t, x, reference: Reference, dt: float, integrate: bool = False):
-        """One evaluation of the cascade at (predicted) state ``x``; updates integrators if
-        ``integrate``. Returns (u, aux)."""
+        """One evaluation of the cascade at (predicted) state ``x`` (module docstring, steps
+        2-5); updates integrators if ``integrate``. Returns (u, aux)."""
         self._xb = x  # battery state: the pack voltage scales the propulsion commands
-        g, s = self.gains, self._s
+        r0, a_ref = self._reference_at(t, reference)
+        q, w = x[IQ], x[IW]
+        f, e_p, e_v, limited = self._position_loop(x, r0, a_ref)
+        b3d, q_des = self._attitude_setpoint(f, r0)
+        w_des = self._rate_setpoint(q, q_des, r0)
+        # rate PI -> torque
+        e_w = w_des - w
+        g = self.gains
+        alpha = np.array([g.kw_xy, g.kw_xy, g.kw_z]) * e_w + self._s.i_w
+        M = self.J * alpha + np.cross(w, self.J * w)
+        u, T, tz, cxcy, sat = self._actuators(q, f, M)
+        if integrate and dt > 0:
+            self._integrate(dt, tz, e_p, e_v, e_w, sat, limited)
+        aux = {
+            "f_w": f,
+            "T": float(T),
+            "cxcy": cxcy,
+            "saturated": bool(sat.any() or limited["tilt"]),
+            "tilt_deg": float(math.degrees(math.acos(np.clip(b3d @ E3, -1, 1)))),
+        }
+        return u, aux
+
+    def _reference_at(self, t: float, reference: Reference):
+        """(reference state at the time the command acts, its acceleration by central
+        differences over +-20 ms)."""
         td = t + (self.delay_s if self.predict_delay else 0.0)
         h = 0.02
         ref = reference.states(np.array([td - h, td, td + h]))
-        r0 = ref[1]
-        a_ref = (ref[2, 0:3] - ref[0, 0:3]) / (2 * h)
-        p, v, q, w = x[6:9], x[IV], x[IQ], x[IW]
+        return ref[1], (ref[2, 0:3] - ref[0, 0:3]) / (2 * h)
 
-        # --- position P -> velocity PI ------------------------------------------------------
-        e_p = r0[6:9] - p
+    def _position_loop(self, x, r0, a_ref):
+        """Position P -> velocity PI -> desired thrust force f = m (a_des - g) [N, world] with
+        the speed and tilt limits; returns (f, e_p, e_v, {"speed": per axis, "tilt": bool})."""
+        g, s = self.gains, self._s
+        p, v = x[IP], x[IV]
+        e_p = r0[IP] - p
         dv = np.array([g.kp_xy * e_p[0], g.kp_xy * e_p[1], g.kp_z * e_p[2]])
         n_xy = math.hypot(dv[0], dv[1])
         speed_limited = [n_xy > g.v_max_xy_mps] * 2 + [abs(dv[2]) > g.v_max_z_mps]
         if speed_limited[0]:
             dv[:2] *= g.v_max_xy_mps / n_xy
         dv[2] = np.clip(dv[2], -g.v_max_z_mps, g.v_max_z_mps)
-        e_v = r0[0:3] + dv - v
+        e_v = r0[IV] + dv - v
         kv = np.array([g.kv_xy, g.kv_xy, g.kv_z])
         a_des = a_ref + kv * e_v + s.i_v
         a_des[2] = min(a_des[2], g.a_max_down_mps2)
@@ -286,8 +315,11 @@ class CascadedPID:
         if tilt_limited:
             f[:2] *= f_xy_max / f_xy
         f[2] = f_z
+        return f, e_p, e_v, {"speed": speed_limited, "tilt": tilt_limited}
 
-        # --- desired attitude: body z along -f, reference yaw ------------------------------
+    @staticmethod
+    def _attitude_setpoint(f, r0):
+        """Desired attitude: body z along -f, the reference's yaw; returns (b3d, q_des)."""
         b3d = -f / np.linalg.norm(f)
         yaw = math.atan2(
             2 * (r0[9] * r0[12] + r0[10] * r0[11]), 1 - 2 * (r0[11] ** 2 + r0[12] ** 2)
@@ -296,9 +328,12 @@ class CascadedPID:
         b2d = np.cross(b3d, b1c)
         b2d /= np.linalg.norm(b2d)
         b1d = np.cross(b2d, b3d)
-        q_des = _quat_from_matrix(np.column_stack([b1d, b2d, b3d]))
+        return b3d, _quat_from_matrix(np.column_stack([b1d, b2d, b3d]))
 
-        # --- attitude: tilt-priority quaternion error -> desired body rate ------------------
+    def _rate_setpoint(self, q, q_des, r0):
+        """Tilt-priority quaternion error -> desired body rate [rad/s] (rate-limited), plus the
+        reference's body rate."""
+        g = self.gains
         qe = quat.multiply(quat.conj(q), q_des)
         if qe[0] < 0:
             qe = -qe
@@ -314,15 +349,13 @@ class CascadedPID:
         if n_xy > g.rate_max_xy_radps:
             w_des[:2] *= g.rate_max_xy_radps / n_xy
         w_des += np.clip(g.kq_z * yaw_err, -g.rate_max_z_radps, g.rate_max_z_radps) * zd
-        w_des += r0[3:6]  # reference body rate (yaw rate of the reference)
+        w_des += r0[IW]  # reference body rate (yaw rate of the reference)
+        return w_des
 
-        # --- rate PI -> torque --------------------------------------------------------------
-        e_w = w_des - w
-        kw = np.array([g.kw_xy, g.kw_xy, g.kw_z])
-        alpha = kw * e_w + s.i_w
-        M = self.J * alpha + np.cross(w, self.J * w)
-
-        # --- actuators ----------------------------------------------------------------------
+    def _actuators(self, q, f, M):
+        """Inputs for force ``f`` and moment ``M`` (module docstring, step 5), clipped; returns
+        (u, T, T_z, cos(tx) cos(ty), saturated per input)."""
+        g, s = self.gains, self._s
         b3 = quat.rotation_matrix(q) @ E3
         T_min = g.thrust_min_frac * self.mass * self.g
         T_axis = max(float(-f @ b3), T_min)
@@ -330,38 +363,33 @@ class CascadedPID:
         u = np.clip(u_raw, self.lo, self.hi)
         sat = np.abs(u - u_raw) > 1e-9
         # The inverse maps clip to [0, 1] / [-1, 1] themselves: detect unreachable demands.
-        sat[2] |= abs(self._thrust(u[2]) - T) > 1e-6 * max(1.0, T)
-        sat[3] |= abs(self._diff_torque(u[3]) - tz) > 1e-6
+        sat[IDF] |= abs(self._thrust(u[IDF]) - T) > 1e-6 * max(1.0, T)
+        sat[IDFDIFF] |= abs(self._diff_torque(u[IDFDIFF]) - tz) > 1e-6
+        return u, T, tz, cxcy, sat
 
-        if integrate and dt > 0:
-            s.tz_prev = tz
-            # Anti-windup: freeze a channel's integrator while what it feeds is saturated.
-            gi = np.array([g.ki_xy, g.ki_xy, g.ki_z])
-            imax = np.array([g.i_max_xy_mps2, g.i_max_xy_mps2, g.i_max_z_mps2])
-            # Also while the position loop is speed-limited (large steps): the velocity error
-            # is then a transient the integrator must not store (it would overshoot later).
-            freeze_v = np.array([tilt_limited or sat[0] or sat[1]] * 2 + [sat[2]])
-            freeze_v |= np.array(speed_limited)
-            # Conditional integration: the integrator learns steady forces (wind, a mass or
-            # thrust error) near the reference, not the velocity errors of a large transient.
-            far_xy = math.hypot(e_p[0], e_p[1]) > g.i_zone_xy_m
-            freeze_v |= np.array([far_xy, far_xy, abs(e_p[2]) > g.i_zone_z_m])
-            s.i_v = np.where(freeze_v, s.i_v, np.clip(s.i_v + gi * e_v * dt, -imax, imax))
-            gwi = np.array([g.kwi_xy, g.kwi_xy, g.kwi_z])
-            freeze_w = np.array([sat[0] or sat[1]] * 2 + [sat[3]])
-            s.i_w = np.where(
-                freeze_w,
-                s.i_w,
-                np.clip(s.i_w + gwi * e_w * dt, -g.iw_max_radps2, g.iw_max_radps2),
-            )
-        aux = {
-            "f_w": f,
-            "T": float(T),
-            "cxcy": cxcy,
-            "saturated": bool(sat.any() or tilt_limited),
-            "tilt_deg": float(math.degrees(math.acos(np.clip(b3d @ E3, -1, 1)))),
-        }
-        return u, aux
+    def _integrate(self, dt, tz, e_p, e_v, e_w, sat, limited) -> None:
+        """The velocity and rate integrators over ``dt`` [s], with anti-windup."""
+        g, s = self.gains, self._s
+        s.tz_prev = tz
+        # Anti-windup: freeze a channel's integrator while what it feeds is saturated.
+        gi = np.array([g.ki_xy, g.ki_xy, g.ki_z])
+        imax = np.array([g.i_max_xy_mps2, g.i_max_xy_mps2, g.i_max_z_mps2])
+        # Also while the position loop is speed-limited (large steps): the velocity error
+        # is then a transient the integrator must not store (it would overshoot later).
+        freeze_v = np.array([limited["tilt"] or sat[0] or sat[1]] * 2 + [sat[2]])
+        freeze_v |= np.array(limited["speed"])
+        # Conditional integration: the integrator learns steady forces (wind, a mass or
+        # thrust error) near the reference, not the velocity errors of a large transient.
+        far_xy = math.hypot(e_p[0], e_p[1]) > g.i_zone_xy_m
+        freeze_v |= np.array([far_xy, far_xy, abs(e_p[2]) > g.i_zone_z_m])
+        s.i_v = np.where(freeze_v, s.i_v, np.clip(s.i_v + gi * e_v * dt, -imax, imax))
+        gwi = np.array([g.kwi_xy, g.kwi_xy, g.kwi_z])
+        freeze_w = np.array([sat[0] or sat[1]] * 2 + [sat[3]])
+        s.i_w = np.where(
+            freeze_w,
+            s.i_w,
+            np.clip(s.i_w + gwi * e_w * dt, -g.iw_max_radps2, g.iw_max_radps2),
+        )
 
     def invert_wrench(self, T_axis: float, M, tz_guess: float = 0.0):
         """Inputs (not clipped) giving thrust ``T_axis`` [N] along the body axis and body moment

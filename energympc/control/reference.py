@@ -15,6 +15,7 @@ from scipy.interpolate import PchipInterpolator
 
 from ..errors import InputError
 from ..vehicle import quaternion as quat
+from ..vehicle.layout import IP, IQ, IV
 
 NREF = 13
 
@@ -30,10 +31,10 @@ class Reference:
         return self.states(np.atleast_1d(float(t)))[0]
 
     def position(self, t: float) -> np.ndarray:
-        return self.state(t)[6:9]
+        return self.state(t)[IP]
 
     def yaw(self, t: float) -> float:
-        return float(quat.to_euler(self.state(t)[9:13])[2])
+        return float(quat.to_euler(self.state(t)[IQ])[2])
 
 
 def _upright_quat(yaw):
@@ -62,8 +63,8 @@ class SetPoint(Reference):
         key = (tuple(self.position_m), self.yaw_rad)
         if self._row[0] != key:
             row = np.zeros(NREF)
-            row[6:9] = np.asarray(self.position_m, dtype=float)
-            row[9:13] = _upright_quat(self.yaw_rad)[0]
+            row[IP] = np.asarray(self.position_m, dtype=float)
+            row[IQ] = _upright_quat(self.yaw_rad)[0]
             self._row = (key, row)
         n = t.size if isinstance(t, np.ndarray) else np.size(t)
         return self._row[1][None, :].repeat(n, axis=0)
@@ -107,10 +108,10 @@ class TimeSeries(Reference):
         tc = np.clip(t, self.t0, self.t1)
         moving = (t >= self.t0) & (t <= self.t1)
         out = np.zeros((t.size, NREF))
-        out[:, 0:3] = self._v(tc) * moving[:, None]
+        out[:, IV] = self._v(tc) * moving[:, None]
         out[:, 5] = self._r(tc) * moving
-        out[:, 6:9] = self._p(tc)
-        out[:, 9:13] = _upright_quat(self._yaw(tc))
+        out[:, IP] = self._p(tc)
+        out[:, IQ] = _upright_quat(self._yaw(tc))
         return out
 
 
@@ -144,7 +145,7 @@ class Trajectory(Reference):
         out = np.empty((t.size, NREF))
         for j in range(NREF):
             out[:, j] = np.interp(t, self.t, self.X[:, j])
-        out[:, 9:13] /= np.linalg.norm(out[:, 9:13], axis=1, keepdims=True)
+        out[:, IQ] /= np.linalg.norm(out[:, IQ], axis=1, keepdims=True)
         out[t > self.t[-1], 0:6] = 0.0
         return out
 

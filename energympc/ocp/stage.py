@@ -37,6 +37,12 @@ class ParamLayout:
 
     def pack(self, cfg: NMPCConfig, pv: np.ndarray, x_ref: np.ndarray, h: float) -> np.ndarray:
         """Numeric parameter vector from a config, model parameters ``pv`` and ``x_ref``."""
+        if cfg.scales_pending:
+            raise InputError(
+                f"NMPCConfig: keys {', '.join(cfg.scales_pending)}: None (the first OCP's) is "
+                "taken by NMPCController at its first step; expected numbers to pack the "
+                "parameters without one"
+            )
         x_ref = np.asarray(x_ref, dtype=float)
         if x_ref.shape != (self.n_ref, NREF):
             raise InputError(
@@ -70,7 +76,7 @@ class ParamLayout:
 # Symbolic building blocks
 def tracking_error(x, xref):
     """Residual e of eq. 17-19 (13,): velocity, rate, position differences and q_err."""
-    q_err = M.quat_mul(xref[9:13], M.quat_conj(x[M.IQ])) - ca.vertcat(1, 0, 0, 0)
+    q_err = M.quat_mul(xref[M.IQ], M.quat_conj(x[M.IQ])) - ca.vertcat(1, 0, 0, 0)
     return ca.vertcat(xref[0:9] - x[0:9], q_err)
 
 

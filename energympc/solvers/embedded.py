@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..ocp import BIG, NU, MultipleShootingOCP, NMPCConfig, soft_constraint_bounds
+from ..vehicle.layout import ISOC
 from . import codegen
 from . import library as _library
 
@@ -89,7 +90,7 @@ class CompiledSQP:
     def __del__(self):
         try:
             self.lib.emsqp_free(self.mem)
-        except Exception:
+        except AttributeError:  # __init__ stopped before the library or the memory existed
             pass
 
     def set_options(self, cfg: NMPCConfig, max_qp_iter: int = 100, tol: float = 1e-9):
@@ -134,7 +135,7 @@ class EmbeddedSolver:
     def penalty(self, cfg: NMPCConfig, w: np.ndarray, energy: float) -> float:
         """Exact-penalty value of the soft constraints at w (what the slacks cost in IPOPT)."""
         eps, res = soft_constraint_bounds(cfg)
-        soc_n = w[self.ocp.ix(self.ocp.N)][13]
+        soc_n = w[self.ocp.ix(self.ocp.N)][ISOC]
         return cfg.slack_penalty * (max(0.0, energy - eps) + max(0.0, res - soc_n))
 
     def _dynamics_curvature(self, P) -> np.ndarray:
@@ -316,7 +317,7 @@ class RTISolver:
     def __del__(self):
         try:
             self.lib.ems_free(self.mem)
-        except Exception:
+        except AttributeError:  # __init__ stopped before the library or the memory existed
             pass
 
     def _check(self, status: int, what: str) -> None:
@@ -361,7 +362,3 @@ class RTISolver:
             return self._step(self.mem, t, self._px, None)
         self._xref[:] = xref.ravel()
         return self._step(self.mem, t, self._px, self._pxref)
-
-    def info_dict(self) -> dict:
-        i = self.info
-        return {f: getattr(i, f) for f, _ in EmsInfo._fields_}

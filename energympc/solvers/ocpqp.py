@@ -1,6 +1,7 @@
 """Python side of the general OCP-QP solver ``ocpqp.c``: a plain-data description of the QP
-(:class:`OCPQP`), the ctypes binding (compiled with :func:`energympc.solvers.codegen.compile_shared`,
-cached by hash of the source) and :func:`solve`.
+(:class:`OCPQP`), the ctypes binding (compiled with
+:func:`energympc.solvers.codegen.compile_shared`, cached by hash of the source) and
+:func:`solve`.
 
 The QP (stage k = 0..N, z_k = [x_k; u_k]; see ``ocpqp.h``)::
 
