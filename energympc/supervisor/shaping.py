@@ -158,8 +158,8 @@ class ReferenceShaper:
         else:
             r = ref.states(np.atleast_1d(t))[0]
         # in Python floats: a numpy call on a 3-vector costs more than its arithmetic
-        rv0, rv1, rv2, _, _, _, rp0, rp1, rp2 = r[:9].tolist()
-        v0, v1, v2, _, _, _, p0, p1, p2 = x[:9].tolist()
+        rv0, rv1, rv2, _, _, _, rp0, rp1, rp2 = r[: IP.stop].tolist()
+        v0, v1, v2, _, _, _, p0, p1, p2 = x[: IP.stop].tolist()
         e0, e1, e2 = rp0 - p0, rp1 - p1, rp2 - p2
         if (
             math.hypot(e0, e1, e2) < cfg.integral_zone_m

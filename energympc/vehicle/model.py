@@ -27,23 +27,27 @@ import numpy as np
 from ..battery import layout as battery_layout
 from ..battery import propulsion, thevenin
 from ..battery.parameters import MAX_RC, BatteryParams
-from .parameters import Params
-
-NU, NW = 4, 3
-NX_BASE = 14  # rigid body (13) + SOC
-NX = NX_BASE + MAX_RC  # the plant: full battery state
-IV, IW, IP, IQ, ISOC = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 13), 13
-IBODY = slice(0, 13)  # the rigid body: velocity, rate, position, attitude
-IPD = IP.start + 2  # down position p_d [m] (NED: negative above ground)
-IVD = IV.start + 2  # down velocity v_d [m/s]
-IDR, IDP, IDF, IDFDIFF = range(NU)  # inputs: gimbal roll, gimbal pitch, throttle, differential
-IRC = slice(NX_BASE, NX)  # RC voltages (per cell) [V]
-STATE_NAMES = (
-    "vn_mps", "ve_mps", "vd_mps", "wx_radps", "wy_radps", "wz_radps",
-    "pn_m", "pe_m", "pd_m", "qw", "qx", "qy", "qz", "soc_pct",
-    *(f"v_rc{i}_v" for i in range(1, MAX_RC + 1)),
+from .layout import (  # noqa: F401 (the model's layout, used through this module too)
+    IDF,
+    IDFDIFF,
+    IDP,
+    IDR,
+    INPUT_NAMES,
+    IP,
+    IPD,
+    IQ,
+    IRC,
+    ISOC,
+    IV,
+    IVD,
+    IW,
+    NU,
+    NW,
+    NX,
+    NX_BASE,
+    STATE_NAMES,
 )  # fmt: skip
-INPUT_NAMES = ("dR", "dP", "dF", "dFdiff")
+from .parameters import Params
 
 RIGID_PARAM_NAMES = (
     "mass_kg", "jxx", "jyy", "jzz", "rz_m",

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import re
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -20,6 +21,7 @@ from typing import Any
 import yaml
 
 from ..errors import InputError
+from .layout import IDF
 
 DATA = resources.files("energympc") / "data"
 
@@ -206,7 +208,6 @@ PARAMS_SCHEMA: dict[str, Any] = {
     },
 }
 
-BOUND = Vec(length=2, interval=True)
 CONSTRAINTS_SCHEMA: dict[str, Any] = {
     "bounds": {
         "dR": Vec(item=Num(lo=-1.0, hi=1.0), length=2, interval=True),
@@ -258,6 +259,21 @@ def _validate(node, spec, src, prefix=""):
     return out
 
 
+class _NumberLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, with numbers decided by Python's float grammar: YAML 1.1 reads
+    ``1e6``, ``-2e-3``, ``+5e2`` or ``.5e3`` as text (it wants a dot and a signed exponent, as in
+    ``1.0e+6``), so ``horizon_s: 1e6`` would be refused as "not a number". Quoted scalars, and
+    plain ones that are not numbers, stay strings; ``.inf``/``.nan`` are YAML's own."""
+
+
+_DIGITS = r"[0-9](?:_?[0-9])*"  # Python's digitpart: single underscores between digits
+_NumberLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(rf"^[-+]?(?:(?:{_DIGITS})?\.{_DIGITS}|{_DIGITS}\.?)(?:[eE][-+]?{_DIGITS})?$"),
+    list("-+0123456789."),
+)  # tried after YAML's own resolvers, so its ints, floats and dates keep their meaning
+
+
 def read_yaml(path: str | Path) -> dict:
     """Read a YAML mapping, turning every I/O or syntax problem into one-line InputError."""
     p = Path(path)
@@ -268,7 +284,7 @@ def read_yaml(path: str | Path) -> dict:
     except (IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
         raise InputError(f"{p}: cannot read ({e.__class__.__name__})") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_NumberLoader)  # a SafeLoader: no objects
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
@@ -299,7 +315,7 @@ class Params:
         b = self.data["battery"]
         from ..battery.parameters import BatteryParams
 
-        self._battery_params = BatteryParams.from_dict(b, self.source)  # monotone OCV, ...
+        BatteryParams.from_dict(b, self.source)  # checks what the schema cannot: monotone OCV, ...
         if len(b["current_a"]["a"]) > 4:
             raise InputError(
                 f"{self.source}: key 'battery.current_a.a': expected 1 to 4 coefficients "
@@ -312,11 +328,6 @@ class Params:
     input_delay_s = property(lambda s: s.data["input_delay_s"])
     battery = property(lambda s: s.data["battery"])
     propulsion = property(lambda s: s.data["propulsion"])
-
-    @property
-    def battery_params(self):
-        """The pack as :class:`energympc.battery.BatteryParams`."""
-        return self._battery_params
 
     @property
     def pack_voltage_nominal_v(self) -> float:
@@ -387,8 +398,8 @@ class Constraints:
         lo = [b["dR"][0], b["dP"][0], b["dF"][0], b["dFdiff"][0]]
         hi = [b["dR"][1], b["dP"][1], b["dF"][1], b["dFdiff"][1]]
         if b.get("throttle_safe"):
-            lo[2] = max(lo[2], b["throttle_safe"][0])
-            hi[2] = min(hi[2], b["throttle_safe"][1])
+            lo[IDF] = max(lo[IDF], b["throttle_safe"][0])
+            hi[IDF] = min(hi[IDF], b["throttle_safe"][1])
         return lo, hi
 
 
