@@ -32,6 +32,7 @@ from energympc.bench.case import benchmark_case
 from energympc.control.nmpc import NMPCController
 from energympc.ocp import BIG, NMPCConfig, soft_constraint_bounds
 from energympc.solvers import ocpqp
+from energympc.vehicle import model as M
 from energympc.vehicle.model import NU, NX, STATE_NAMES  # noqa: E402
 
 IZ, ISOC = STATE_NAMES.index("pd_m"), STATE_NAMES.index("soc_pct")  # riccati.c's IZ, ISOC
@@ -186,7 +187,7 @@ def main(argv=None) -> int:
     ctrl.step(0.0, x0, ref)
     j_track, j_energy = ctrl.plan_cost_terms(ctrl.step(0.02, x0, ref)[1], ref)
     cases["energy budget 0.95x + SOC reserve (soft)"] = base.replace(
-        energy_eps=0.95 * j_energy, soc_reserve_pct=float(x0[13]) - 0.5
+        energy_eps=0.95 * j_energy, soc_reserve_pct=float(x0[M.ISOC]) - 0.5
     )
     for name, cfg in cases.items():
         r = run_case(cfg, a.reps)

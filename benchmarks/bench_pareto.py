@@ -24,7 +24,8 @@ import time
 
 
 def _study(manoeuvre, points, executor, workers):
-    from energympc.studies.pareto import StudySpec, run_study
+    from energympc.studies.spec import StudySpec
+    from energympc.studies.sweep import run_study
 
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
@@ -50,7 +51,7 @@ def main(argv=None) -> int:
         cold_dir = tempfile.mkdtemp(prefix="energympc-cold-")
         os.environ["ENERGYMPC_CACHE"] = cold_dir
     t_import = time.perf_counter()
-    from energympc.studies.pareto import solver_name
+    from energympc.studies.point import solver_name
 
     t_import = time.perf_counter() - t_import
     df, summary, wall = _study(a.manoeuvre, a.points, "local", a.workers)
@@ -70,7 +71,7 @@ def main(argv=None) -> int:
         "run_solve_ms_p99_max": float(df["solve_ms_p99"].max()),
         "import_s": t_import,
     }
-    from energympc.studies.pareto import StudySpec
+    from energympc.studies.spec import StudySpec
 
     res["solver"] = solver_name(StudySpec(a.manoeuvre))
     res["cold_cache"] = bool(a.cold)

@@ -66,7 +66,7 @@ _EXPORTS = {
     # studies: the Pareto front, the convex lower bound
     "pareto_study": "studies.pareto:pareto_study",
     "ParetoResult": "studies.pareto:ParetoResult",
-    "StudySpec": "studies.pareto:StudySpec",
+    "StudySpec": "studies.spec:StudySpec",
     "solve_bound": "studies.bound:solve_bound",
     "problem_for_manoeuvre": "studies.bound:problem_for_manoeuvre",
     # fitting and reading bench data

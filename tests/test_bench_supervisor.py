@@ -3,7 +3,7 @@ measured apart from the NMPC's solve, on the same run (no timing is asserted her
 
 from __future__ import annotations
 
-from energympc.bench.case import supervisor_overhead
+from energympc.bench.overhead import supervisor_overhead
 
 
 def test_supervisor_overhead_reports_its_own_time_beside_the_nmpc_step():

@@ -11,8 +11,8 @@ from energympc.limits import MAX_TASKS, check_run_size, max_record_bytes
 from energympc.report.outputs import check_output_dir, check_output_file
 from energympc.simulation.manoeuvres import get_manoeuvre
 from energympc.studies.bound import BoundProblem, solve_bound
-from energympc.studies.pareto import StudySpec
 from energympc.studies.robustness import default_tasks
+from energympc.studies.spec import StudySpec
 from energympc.vehicle.parameters import load_params
 
 

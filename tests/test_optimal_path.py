@@ -12,8 +12,9 @@ from energympc.control.reference import Trajectory
 from energympc.errors import InputError
 from energympc.simulation.manoeuvres import get_manoeuvre
 from energympc.studies import optimum as optimum_module
+from energympc.studies.comparisons import cached_optimum, optimal_path_point
 from energympc.studies.optimum import OptimumNLP, optimum_for_manoeuvre
-from energympc.studies.pareto import StudySpec, cached_optimum, optimal_path_point
+from energympc.studies.spec import StudySpec
 from energympc.vehicle.parameters import load_params
 
 

@@ -13,7 +13,9 @@ from energympc.cli import main
 from energympc.studies import front
 from energympc.studies.bound import problem_for_manoeuvre, solve_bound
 from energympc.studies.executors import run_tasks
-from energympc.studies.pareto import StudySpec, run_point, run_study
+from energympc.studies.point import run_point
+from energympc.studies.spec import StudySpec
+from energympc.studies.sweep import run_study
 
 TIMING = {"solve_ms_median", "solve_ms_p99"}
 

@@ -15,9 +15,9 @@ from energympc.bench.acados import (
     AcadosPeer,
     PeerInstallError,
     ensure_venv,
-    run_peer_bench,
 )
 from energympc.bench.case import benchmark_case
+from energympc.bench.peers import run_peer_bench
 from energympc.cli import main
 from energympc.control.nmpc import NMPCConfig, NMPCController
 from energympc.vehicle.parameters import load_params

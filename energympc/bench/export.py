@@ -105,7 +105,7 @@ clean:
 def export_project(directory, cfg=None, params=None, constraints=None) -> list[Path]:
     """Write the C99 project to ``directory``; the benchmark case of ``energympc bench`` (3 s
     recovery from -30 deg pitch, 200 Hz plant, 50 Hz control, the parameters' input delay)."""
-    from ..io.atomic import write_text
+    from ..io.atomic import staged_folder, write_text
     from ..ocp import MultipleShootingOCP, NMPCConfig
     from ..vehicle.parameters import load_params
 
@@ -118,10 +118,7 @@ def export_project(directory, cfg=None, params=None, constraints=None) -> list[P
     files.update(defaults_files(ocp, cfg, params, constraints, case))
     files["example_closed_loop.c"] = _static("example_closed_loop.c")
     files["Makefile"] = MAKEFILE.format(strict=STRICT_FLAGS)
-    d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
-    out = []
-    for name, text in files.items():
-        write_text(d / name, text)
-        out.append(d / name)
-    return out
+    with staged_folder(directory) as tmp:  # all the project or none of it
+        for name, text in files.items():
+            write_text(tmp / name, text)
+    return [Path(directory) / name for name in files]

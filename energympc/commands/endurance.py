@@ -20,23 +20,13 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from ..studies.endurance import cruise_endurance, hover_endurance, simulated_hover_endurance
+    from ..studies.endurance import endurance_summary
     from ..vehicle.parameters import load_params
 
     params = load_params(args.params)
     soc, res = args.initial_soc, args.reserve
-    out = {"initial_soc_pct": soc, "reserve_pct": res,
-           "v_min_cell": params.battery["v_min_cell_v"]}  # fmt: skip
-    out.update(hover_endurance(params, soc, res))
-    cruise = cruise_endurance(params, soc, res)
-    out.update(best_range_m=cruise["best_range_m"], best_speed_mps=cruise["best_speed_mps"])
-    if not args.no_simulation:
-        sim = simulated_hover_endurance(params, soc, res)
-        out["simulated_hover_time_s"] = sim["simulated_hover_time_s"]
-        out["simulated_limit"] = sim["limit"]
-        out["hover_time_rel_diff"] = out["hover_time_s"] / sim["simulated_hover_time_s"] - 1.0
+    out = endurance_summary(params, soc, res, simulated=not args.no_simulation)
     if args.json:
-        out["cruise"] = cruise["cruise"]
         print_json(out)
         return 0
     print(f"from {soc:g} % SOC to the first of: SOC reserve {res:g} %, "

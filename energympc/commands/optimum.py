@@ -24,23 +24,15 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from ..errors import InputError
     from ..simulation.manoeuvres import get_manoeuvre
-    from ..studies.optimum import optimum_for_manoeuvre, summary
+    from ..studies.comparisons import manoeuvre_optimum
     from ..vehicle.parameters import load_params
 
     if not 2 <= args.nodes <= 1000:  # (an IPOPT NLP of more intervals would not fit anyway)
         raise InputError(f"--nodes: expected an integer in [2, 1000], got {args.nodes}")
     params = with_initial_soc(load_params(args.params), args.initial_soc)
     man = get_manoeuvre(args.manoeuvre, args.manoeuvres)
-    soc = float(params.battery["initial_soc_pct"])
-    out = {"manoeuvre": man.id, "duration_s": man.duration_s, "initial_soc_pct": soc}
-    out.update(summary(optimum_for_manoeuvre(man, params, soc, nodes=args.nodes)))
-    if not args.no_bound:
-        from ..studies.bound import problem_for_manoeuvre, solve_bound
-
-        b = solve_bound(problem_for_manoeuvre(man, params), params)
-        out["bound_energy_wh"] = b["energy_wh"]
-        out["bound_energy_wh_above_hover"] = b["energy_wh_above_hover"]
-        out["bound_hover_floor"] = b["hover_floor"]
+    out = manoeuvre_optimum(man, params, nodes=args.nodes, bound=not args.no_bound)
+    soc = out["initial_soc_pct"]
     if args.json:
         print_json(out)
         return 0

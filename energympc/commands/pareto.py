@@ -14,14 +14,11 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 
 from ..errors import InputError
 from ._common import add_initial_soc_argument, positive_int, print_json, with_initial_soc
 
 HELP = "Pareto front of tracking error vs battery use per manoeuvre (energy-aware NMPC)"
-SWEEP_KEYS = {"manoeuvres", "method", "points", "measure", "weights", "nmpc", "mode",
-              "study_id", "description"}  # fmt: skip
 
 
 def add_arguments(p) -> None:
@@ -53,36 +50,8 @@ def add_arguments(p) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def load_sweep(path: str) -> dict:
-    from ..vehicle.parameters import read_yaml
-
-    data = read_yaml(path)
-    if not isinstance(data, dict):
-        raise InputError(f"{path}: expected a mapping of sweep settings")
-    for k in data:
-        if k not in SWEEP_KEYS:
-            raise InputError(f"{path}: unknown key '{k}'; expected one of {sorted(SWEEP_KEYS)}")
-    nm = data.get("nmpc")
-    if nm is not None:
-        import dataclasses
-
-        from ..ocp import NMPCConfig
-
-        fields = {f.name for f in dataclasses.fields(NMPCConfig)}
-        bad = [k for k in (nm if isinstance(nm, dict) else [None]) if k not in fields]
-        if bad:
-            raise InputError(
-                f"{path}: key 'nmpc': expected a mapping of NMPCConfig fields, got "
-                f"{bad[0]!r} (e.g. horizon_s, Q, R, soc_reserve_pct)"
-            )
-    m = data.get("manoeuvres")
-    if m is not None and (not isinstance(m, list) or not all(isinstance(x, str) for x in m)):
-        raise InputError(f"{path}: key 'manoeuvres': expected a list of manoeuvre ids")
-    return data
-
-
 def build_specs(args):
-    from ..studies.pareto import StudySpec
+    from ..studies.spec import StudySpec, load_sweep
     from ..studies.store import check_study_id
 
     src = args.sweep or "pareto"
@@ -112,51 +81,24 @@ def run(args) -> int:
     from ..report.outputs import check_output_dir
     from ..simulation.manoeuvres import get_manoeuvre
     from ..studies.executors import parse_executor
-    from ..studies.pareto import (
-        bound_comparison,
-        json_points,
-        optimum_comparison,
-        run_study,
-        solver_name,
-    )
-    from ..studies.report import write_outputs
+    from ..studies.pareto import run_fronts
+    from ..vehicle.parameters import load_params
 
     specs, study_id = build_specs(args)
     parse_executor(args.executor)
     for s in specs:  # every input checked before anything is written
         get_manoeuvre(s.manoeuvre, s.manoeuvres_file)
-    from ..vehicle.parameters import load_params
-
     params = with_initial_soc(load_params(args.params), args.initial_soc)
     out = check_output_dir(args.out, "--out")
-    t0 = time.perf_counter()
-    results = []
-    for spec in specs:
-        sid = None if study_id is None else (study_id if len(specs) == 1 else
-                                              f"{study_id}-{spec.manoeuvre}")  # fmt: skip
-        df, summary = run_study(spec, executor=args.executor, workers=args.workers, out=out,
-                                study_id=sid, progress=not args.no_progress)  # fmt: skip
-        summary["solver"] = solver_name(spec)
-        summary["v_min_cell"] = float(params.battery["v_min_cell_v"])
-        summary["initial_soc_pct"] = float(params.battery["initial_soc_pct"])
-        if not args.no_bound:
-            summary.update(bound_comparison(spec, df, params))
-        if not args.no_optimum:
-            summary.update(optimum_comparison(spec, df, params, nodes=args.optimum_nodes))
-        files = write_outputs(out, df, summary, summary["measure"])
-        summary["files"] = files
-        summary["points"] = json_points(df)
-        results.append(summary)
-    wall = time.perf_counter() - t0
-    from ..io.atomic import write_json
-
-    write_json(out / "summary.json", {"studies": results, "wall_s": wall})
+    r = run_fronts(specs, params, out, study_id=study_id, executor=args.executor,
+                   workers=args.workers, progress=not args.no_progress, bound=not args.no_bound,
+                   optimum=not args.no_optimum, optimum_nodes=args.optimum_nodes)  # fmt: skip
     if args.json:
-        print_json(results[0] if len(results) == 1 else {"studies": results, "wall_s": wall})
+        print_json(r["studies"][0] if len(r["studies"]) == 1 else r)
         return 0
-    for s in results:
+    for s in r["studies"]:
         print_summary(s)
-    print(f"outputs in {out}/ ({wall:.1f} s)", file=sys.stderr)
+    print(f"outputs in {out}/ ({r['wall_s']:.1f} s)", file=sys.stderr)
     return 0
 
 

@@ -51,19 +51,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from ..vehicle.model import PI, param_vector
+from ..vehicle.model import IP, IV, PI, param_vector
 from ..vehicle.parameters import Params, load_params
 from .measures import MAH_PER_AS, current_at, hover_use, power_at, thrust_at
 
 
 @dataclass
 class Underestimator:
-    """``f(T) >= max_j (slope_j T + offset_j)`` on ``[t_lo_n, t_hi_n]``."""
+    """``f(T) >= max_j (slope_j T + offset_j)`` on the thrust grid it was fitted on [N]."""
 
     slope: np.ndarray
     offset: np.ndarray
-    t_lo_n: float
-    t_hi_n: float
     max_gap: float  # largest (f - estimate) on the check grid: how tight it is
 
     def __call__(self, t_n):
@@ -94,7 +92,7 @@ def convex_underestimator(t_n: np.ndarray, f: np.ndarray, pieces: int = 48) -> U
     if slope.size > pieces:  # a subset of the supporting lines is still a minorant
         keep = np.unique(np.linspace(0, slope.size - 1, pieces).round().astype(int))
         slope, offset = slope[keep], offset[keep]
-    return Underestimator(slope, offset, float(t_n[0]), float(t_n[-1]), 0.0)
+    return Underestimator(slope, offset, 0.0)
 
 
 def curve_underestimator(params: Params, measure: str, soc_pct: float, n: int = 2001):
@@ -166,91 +164,25 @@ def solve_bound(
         b = solve_bound(problem_for_manoeuvre(get_manoeuvre("relocate_2m"), params), params)
         b["charge_mah"], b["hover_charge_mah"]   # no controller uses less than the first
     """
-    import cvxpy as cp
-
     params = params or load_params()
     pv = param_vector(params)
     m, g = pv[PI["mass_kg"]], pv[PI["gravity_mps2"]]
     k_drag = 0.5 * pv[PI["air_density_kgm3"]] * pv[PI["drag_area_m2"]]
     T = float(problem.duration_s)
-    if not (math.isfinite(T) and T > 0):
-        raise InputError(f"bound: duration expected a positive number of seconds, got {T}")
-    if not (math.isfinite(dt_s) and dt_s > 0):
-        raise InputError(f"bound: dt_s expected a positive number of seconds, got {dt_s}")
-    if T / dt_s > MAX_NODES:  # a convex program of this size would not fit in memory
-        raise InputError(
-            f"bound: {T:g} s at {dt_s * 1e3:g} ms per node is {T / dt_s:.3g} nodes; the limit is "
-            f"{MAX_NODES} ({MAX_NODES * dt_s:g} s)"
-        )
-    n = max(1, int(round(T / dt_s)))
+    n = _node_count(T, dt_s)
     h = T / n
-    w = np.asarray(problem.wind_mps, float)
-    d0 = k_drag * np.linalg.norm(w) * w
-    r = v_cap_mps + 3.0 * problem.gust_std_mps * math.sqrt(1 + 1 + 1 / 9)
-    delta = k_drag * (2 * np.linalg.norm(w) + r) * r
-    if not (math.isfinite(vz_cap_mps) and vz_cap_mps > 0):
-        raise InputError(f"bound: vz_cap expected a positive speed, got {vz_cap_mps}")
-    vz_cap_mps = min(vz_cap_mps, v_cap_mps)
-    if abs(w[2]) > 1e-12:  # the vertical cap relies on a horizontal mean wind
-        delta_z = delta
-    else:
-        sig_z = problem.gust_std_mps  # vertical gusts: 1/3 of the horizontal std, 3 sigma
-        delta_z = min(delta, k_drag * (np.linalg.norm(w) + r) * (vz_cap_mps + sig_z))
-
+    d0, delta, delta_z, vz_cap_mps = _drag_allowances(problem, k_drag, v_cap_mps, vz_cap_mps)
     cap_ah = params.battery["capacity_ah"]
     soc0 = params.battery["initial_soc_pct"]
     i_max = float(current_at(params, 1.0, 0.0)[0])
     soc_lo = soc0 - 100.0 * i_max * T / (3600.0 * cap_ah)  # lowest SOC reachable in T
-
-    p = cp.Variable((n + 1, 3))
-    v = cp.Variable((n + 1, 3))
-    F = cp.Variable((n, 3))
-    gam = cp.Variable(n)
-    dist = cp.Variable((n, 3))
-    cost = cp.Variable(n)
-    a = (F + dist + d0[None, :]) / m + np.array([0.0, 0.0, g])[None, :]
-    cos_tilt = math.cos(math.radians(tilt_max_deg))
-    target = np.asarray(problem.target_m, float)
-    base = [
-        p[0] == np.asarray(problem.start_m, float),
-        v[0] == np.asarray(problem.start_velocity_mps, float),
-        v[1:] == v[:-1] + h * a,
-        p[1:] == p[:-1] + h * v[:-1] + 0.5 * h * h * a,
-        cp.norm(F, 2, axis=1) <= gam,
-        gam >= thrust_at(params, 0.0).item(),
-        gam <= thrust_at(params, 1.0).item(),
-        cp.norm(dist, 2, axis=1) <= delta,
-        cp.abs(dist[:, 2]) <= delta_z,
-        cp.norm(v, 2, axis=1) <= v_cap_mps,
-        cp.abs(v[:, 2]) <= vz_cap_mps,
-        p[:, 2] <= 0.0,
-        cp.norm(p[n] - target) <= problem.tolerance_m,
-        cp.norm(v[n]) <= end_speed_mps,
-        cp.abs(v[n, 2]) <= min(end_vz_mps, end_speed_mps),
-    ]
-    tilt = -F[:, 2] >= cos_tilt * gam
-    out = {"nodes": n, "dt_s": h, "tilt_max_deg": tilt_max_deg, "v_cap_mps": v_cap_mps,
-           "vz_cap_mps": vz_cap_mps, "end_speed_mps": end_speed_mps, "end_vz_mps": end_vz_mps,
-           "drag_allowance_n": float(delta), "vertical_drag_allowance_n": float(delta_z),
-           "initial_soc_pct": float(soc0)}  # fmt: skip
+    caps = {"tilt_max_deg": tilt_max_deg, "v_cap_mps": v_cap_mps, "vz_cap_mps": vz_cap_mps,
+            "end_speed_mps": end_speed_mps, "end_vz_mps": end_vz_mps}  # fmt: skip
+    rx = _Relaxation(problem, params, n, h, m, g, (d0, delta, delta_z), caps)
+    out = {"nodes": n, "dt_s": h, **caps, "drag_allowance_n": float(delta),
+           "vertical_drag_allowance_n": float(delta_z), "initial_soc_pct": float(soc0)}  # fmt: skip
     for measure, key in (("charge", "charge_mah"), ("energy", "energy_wh")):
-        est = curve_underestimator(params, measure, soc_lo)
-        pieces = [cost >= est.slope[j] * gam + est.offset[j] for j in range(est.slope.size)]
-        prob = cp.Problem(cp.Minimize(h * cp.sum(cost)), base + [tilt] + pieces)
-        prob.solve(solver=cp.CLARABEL)
-        if prob.status not in ("optimal", "optimal_inaccurate"):
-            raise InputError(
-                f"bound: relaxation {prob.status} (target unreachable in {T:g} s within the "
-                "thrust and tilt limits?)"
-            )
-        val = float(prob.value)
-        scale = MAH_PER_AS if measure == "charge" else 1.0 / 3600.0
-        out[key] = val * scale
-        out[f"{key}_curve_gap"] = est.max_gap
-        lost = float(np.max(np.asarray(gam.value) - np.linalg.norm(F.value, axis=1)))
-        out[f"{key}_lossless_gap_n"] = lost
-        out[f"{key}_tilt_active"] = bool(np.max(np.abs(tilt.dual_value)) > 1e-6)
-        out[f"{key}_status"] = prob.status
+        out.update(rx.solve(measure, key, curve_underestimator(params, measure, soc_lo), T))
     out["soc_used_pct"] = out["charge_mah"] / (cap_ah * 1000.0) * 100.0
     hov = hover_use(params, T)
     out["hover_charge_mah"] = hov["charge_mah"]
@@ -263,6 +195,107 @@ def solve_bound(
                                      T * float(est(m * g)[0] - power_at_thrust(params, m * g))
                                      / 3600.0, out["energy_wh"], hov["energy_wh"])  # fmt: skip
     return out
+
+
+def _node_count(T: float, dt_s: float) -> int:
+    """Nodes of the grid: ``round(T / dt_s)``, at least 1; checked against :data:`MAX_NODES`."""
+    if not (math.isfinite(T) and T > 0):
+        raise InputError(f"bound: duration expected a positive number of seconds, got {T}")
+    if not (math.isfinite(dt_s) and dt_s > 0):
+        raise InputError(f"bound: dt_s expected a positive number of seconds, got {dt_s}")
+    if T / dt_s > MAX_NODES:  # a convex program of this size would not fit in memory
+        raise InputError(
+            f"bound: {T:g} s at {dt_s * 1e3:g} ms per node is {T / dt_s:.3g} nodes; the limit is "
+            f"{MAX_NODES} ({MAX_NODES * dt_s:g} s)"
+        )
+    return max(1, int(round(T / dt_s)))
+
+
+def _drag_allowances(problem: BoundProblem, k_drag: float, v_cap_mps: float,
+                     vz_cap_mps: float) -> tuple:  # fmt: skip
+    """(D0 [N], delta [N], delta_z [N], vz_cap [m/s]): the mean wind's still-vehicle drag and
+    the free force covering every drag variation of the class (module docstring)."""
+    w = np.asarray(problem.wind_mps, float)
+    d0 = k_drag * np.linalg.norm(w) * w
+    r = v_cap_mps + 3.0 * problem.gust_std_mps * math.sqrt(1 + 1 + 1 / 9)
+    delta = k_drag * (2 * np.linalg.norm(w) + r) * r
+    if not (math.isfinite(vz_cap_mps) and vz_cap_mps > 0):
+        raise InputError(f"bound: vz_cap expected a positive speed, got {vz_cap_mps}")
+    vz_cap_mps = min(vz_cap_mps, v_cap_mps)
+    if abs(w[2]) > 1e-12:  # the vertical cap relies on a horizontal mean wind
+        delta_z = delta
+    else:
+        sig_z = problem.gust_std_mps  # vertical gusts: 1/3 of the horizontal std, 3 sigma
+        delta_z = min(delta, k_drag * (np.linalg.norm(w) + r) * (vz_cap_mps + sig_z))
+    return d0, delta, delta_z, vz_cap_mps
+
+
+class _Relaxation:
+    """The point-mass relaxation's variables and constraints (module docstring), shared by the
+    charge and the energy programs; ``solve`` adds one cost's under-estimator and solves."""
+
+    def __init__(self, problem: BoundProblem, params: Params, n: int, h: float, m: float,
+                 g: float, drag: tuple, caps: dict):  # fmt: skip
+        """``n`` nodes of ``h`` [s], mass ``m`` [kg], gravity ``g`` [m/s^2] along +z (NED),
+        ``drag`` = (D0 [N], delta [N], delta_z [N]) of :func:`_drag_allowances`, ``caps`` the
+        tilt [deg] and speed [m/s] limits of :func:`solve_bound`."""
+        import cvxpy as cp
+
+        d0, delta, delta_z = drag
+        self.h = h
+        p = cp.Variable((n + 1, 3))
+        v = cp.Variable((n + 1, 3))
+        self.F = F = cp.Variable((n, 3))
+        self.gam = gam = cp.Variable(n)
+        dist = cp.Variable((n, 3))
+        self.cost = cp.Variable(n)
+        a = (F + dist + d0[None, :]) / m + np.array([0.0, 0.0, g])[None, :]
+        cos_tilt = math.cos(math.radians(caps["tilt_max_deg"]))
+        target = np.asarray(problem.target_m, float)
+        end_speed = caps["end_speed_mps"]
+        self.base = [
+            p[0] == np.asarray(problem.start_m, float),
+            v[0] == np.asarray(problem.start_velocity_mps, float),
+            v[1:] == v[:-1] + h * a,
+            p[1:] == p[:-1] + h * v[:-1] + 0.5 * h * h * a,
+            cp.norm(F, 2, axis=1) <= gam,
+            gam >= thrust_at(params, 0.0).item(),
+            gam <= thrust_at(params, 1.0).item(),
+            cp.norm(dist, 2, axis=1) <= delta,
+            cp.abs(dist[:, 2]) <= delta_z,
+            cp.norm(v, 2, axis=1) <= caps["v_cap_mps"],
+            cp.abs(v[:, 2]) <= caps["vz_cap_mps"],
+            p[:, 2] <= 0.0,
+            cp.norm(p[n] - target) <= problem.tolerance_m,
+            cp.norm(v[n]) <= end_speed,
+            cp.abs(v[n, 2]) <= min(caps["end_vz_mps"], end_speed),
+        ]
+        self.tilt = -F[:, 2] >= cos_tilt * gam
+
+    def solve(self, measure: str, key: str, est: Underestimator, T: float) -> dict:
+        """min h sum(cost) s.t. cost >= est(Gamma) per node; the bound in ``key``'s unit and
+        its diagnostics (curve gap, lossless-convexification gap, whether the tilt is active)."""
+        import cvxpy as cp
+
+        cost, gam, h = self.cost, self.gam, self.h
+        pieces = [cost >= est.slope[j] * gam + est.offset[j] for j in range(est.slope.size)]
+        prob = cp.Problem(cp.Minimize(h * cp.sum(cost)), self.base + [self.tilt] + pieces)
+        prob.solve(solver=cp.CLARABEL)
+        if prob.status not in ("optimal", "optimal_inaccurate"):
+            raise InputError(
+                f"bound: relaxation {prob.status} (target unreachable in {T:g} s within the "
+                "thrust and tilt limits?)"
+            )
+        val = float(prob.value)
+        scale = MAH_PER_AS if measure == "charge" else 1.0 / 3600.0
+        lost = float(np.max(np.asarray(gam.value) - np.linalg.norm(self.F.value, axis=1)))
+        return {
+            key: val * scale,
+            f"{key}_curve_gap": est.max_gap,
+            f"{key}_lossless_gap_n": lost,
+            f"{key}_tilt_active": bool(np.max(np.abs(self.tilt.dual_value)) > 1e-6),
+            f"{key}_status": prob.status,
+        }
 
 
 def power_at_thrust(params: Params, t_n: float) -> float:
@@ -325,7 +358,7 @@ def problem_for_manoeuvre(man, params: Params) -> BoundProblem:
     wv = (0.0, 0.0, 0.0) if wind is None else tuple(wind.mean_velocity_mps)
     gust = 0.0 if wind is None else float(wind.gust_std_mps)
     return BoundProblem(
-        start_m=tuple(x0[6:9]), target_m=tuple(target), duration_s=float(man.duration_s),
-        tolerance_m=float(man.tolerance_m), start_velocity_mps=tuple(x0[0:3]),
+        start_m=tuple(x0[IP]), target_m=tuple(target), duration_s=float(man.duration_s),
+        tolerance_m=float(man.tolerance_m), start_velocity_mps=tuple(x0[IV]),
         wind_mps=wv, gust_std_mps=gust,
     )  # fmt: skip

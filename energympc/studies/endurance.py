@@ -5,12 +5,12 @@ cut-off of the loaded cell (``v_min_cell``, the pack's ``battery.v_min_cell_v``)
 
 Quasi-static estimate (:func:`hover_endurance`, :func:`cruise_endurance`): the vehicle holds a
 steady flight condition, the propulsion command is the exact inverse of the model for the thrust
-that condition needs at the present pack state (:func:`energympc.vehicle.model.propulsion_commands`), and
-the pack's own states (SOC, RC voltages) are integrated with the model's RK4 step while the
-rigid body is held. In steady level cruise at speed v the drag of the model,
-D = rho C_d A v^2 / 2, is balanced by tilting the thrust: T = sqrt((m g)^2 + D^2). The model has
-no translational lift, so the power only grows with speed here, and the best range speed is
-where v / P(v) peaks.
+that condition needs at the present pack state
+(:func:`energympc.vehicle.model.propulsion_commands`), and the pack's own states (SOC, RC
+voltages) are integrated with the model's RK4 step while the rigid body is held. In steady level
+cruise at speed v the drag of the model, D = rho C_d A v^2 / 2, is balanced by tilting the
+thrust: T = sqrt((m g)^2 + D^2). The model has no translational lift, so the power only grows
+with speed here, and the best range speed is where v / P(v) peaks.
 
 Check (:func:`simulated_hover_endurance`): the full closed loop (PID at 50 Hz, plant at 200 Hz,
 input delay) hovering from the same SOC until a limit is crossed.
@@ -25,8 +25,6 @@ import numpy as np
 from ..errors import InputError
 from ..vehicle.model import IRC, ISOC, NX, PI, get_model, param_vector, propulsion_commands
 from ..vehicle.parameters import Params
-
-LIMITS = ("soc_reserve", "v_min_cell")
 
 
 def _check(params: Params, soc_pct: float, reserve_pct: float) -> None:
@@ -129,3 +127,22 @@ def simulated_hover_endurance(params: Params, soc_pct: float, reserve_pct: float
     limit = min(first, key=first.get)
     return {"simulated_hover_time_s": float(t[first[limit]]), "limit": limit,
             "max_position_error_m": res.metrics["max_position_error_m"]}  # fmt: skip
+
+
+def endurance_summary(params: Params, soc_pct: float, reserve_pct: float = 20.0, *,
+                      simulated: bool = True) -> dict:  # fmt: skip
+    """``energympc endurance``: quasi-static hover time [s] and best-speed range [m] from
+    ``soc_pct`` to the first limit, and (``simulated``) the closed-loop hover check with the
+    quasi-static time's relative difference to it; ``cruise``: range per speed."""
+    out = {"initial_soc_pct": soc_pct, "reserve_pct": reserve_pct,
+           "v_min_cell": params.battery["v_min_cell_v"]}  # fmt: skip
+    out.update(hover_endurance(params, soc_pct, reserve_pct))
+    cruise = cruise_endurance(params, soc_pct, reserve_pct)
+    out.update(best_range_m=cruise["best_range_m"], best_speed_mps=cruise["best_speed_mps"])
+    if simulated:
+        sim = simulated_hover_endurance(params, soc_pct, reserve_pct)
+        out["simulated_hover_time_s"] = sim["simulated_hover_time_s"]
+        out["simulated_limit"] = sim["limit"]
+        out["hover_time_rel_diff"] = out["hover_time_s"] / sim["simulated_hover_time_s"] - 1.0
+    out["cruise"] = cruise["cruise"]
+    return out

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from ..errors import InputError
 from .store import ResultStore
 
+#: the forms of ``--executor``: the named ones, then a running scheduler's address
 EXECUTORS = ("serial", "local", "dask-local", "dask://HOST:PORT")
 _DASK_URL = re.compile(r"^dask://(?P<host>[A-Za-z0-9_.\-]+|\[[0-9A-Fa-f:]+\]):(?P<port>\d{1,5})$")
 
@@ -41,14 +42,13 @@ class ExecutorSpec:
 
 def parse_executor(text: str) -> ExecutorSpec:
     """Validate an ``--executor`` string (before anything is run or written)."""
-    if text in ("serial", "local", "dask-local"):
+    if text in EXECUTORS[:-1]:
         return ExecutorSpec(text)
     m = _DASK_URL.match(text or "")
     if m and 0 < int(m["port"]) < 65536:
         return ExecutorSpec("dask", f"tcp://{m['host']}:{int(m['port'])}")
-    raise InputError(
-        f"--executor: expected one of serial, local, dask-local or dask://HOST:PORT, got {text!r}"
-    )
+    named = ", ".join(EXECUTORS[:-1])
+    raise InputError(f"--executor: expected one of {named} or {EXECUTORS[-1]}, got {text!r}")
 
 
 def default_workers() -> int:

@@ -16,6 +16,8 @@ import numpy as np
 
 from ..solvers.codegen import compile_functions
 from ..vehicle.model import (  # fmt: skip
+    IDF,
+    IDFDIFF,
     IRC,
     ISOC,
     NX,
@@ -35,7 +37,7 @@ MAH_PER_AS = 1.0 / 3.6  # 1 mAh = 3.6 A s
 def _inputs(dF, dFdiff) -> np.ndarray:
     dF = np.atleast_1d(np.asarray(dF, float))
     u = np.zeros((4, dF.size))
-    u[2], u[3] = dF, dFdiff
+    u[IDF], u[IDFDIFF] = dF, dFdiff
     return u
 
 
@@ -49,9 +51,9 @@ def _state(params: Params, soc_pct: float | None) -> np.ndarray:
 @lru_cache(maxsize=32)
 def _over_inputs(name: str, n: int) -> ca.Function:
     """The model's (x, u, p) function ``name`` over ``n`` input columns at one state, compiled
-    once per shape (:mod:`energympc.solvers.codegen` cache): the bound evaluates these curves on grids
-    of a few hundred points many times, which CasADi's virtual machine and a fresh map per call
-    made the slowest part of a study's summary."""
+    once per shape (:mod:`energympc.solvers.codegen` cache): the bound evaluates these curves on
+    grids of a few hundred points many times, which CasADi's virtual machine and a fresh map per
+    call made the slowest part of a study's summary."""
     f = getattr(get_model(), name)
     # MX: the map stays one loop over the base function in the C (SX would inline n copies)
     x, u, p = ca.MX.sym("x", NX), ca.MX.sym("u", 4, n), ca.MX.sym("p", f.size1_in(2))

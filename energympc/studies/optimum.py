@@ -4,7 +4,7 @@ With perfect knowledge (nominal parameters, the manoeuvre's mean wind, the initi
 controller can fly the manoeuvre on less battery than the solution of
 
     min  E = integral V I dt                       (terminal energy [Wh], the pack's V and I)
-    s.t. x_{k+1} = RK4(f, x_k, u_k)                (energympc.vehicle.model.dynamics: the full 16 states)
+    s.t. x_{k+1} = RK4(f, x_k, u_k)                (vehicle.model.dynamics: the full 16 states)
          x_0 = the manoeuvre's initial state at ``soc_pct``
          u_lo <= u_k <= u_hi,  p_z <= z_max        (input bounds, ground: constraints.yaml)
          |p_N - p_target| <= tolerance             (reached within the duration)
@@ -61,7 +61,7 @@ def problem_for_manoeuvre(man, params: Params, soc_pct: float | None = None) -> 
     end = np.asarray(ref.states(man.duration_s), float).reshape(-1)
     wind = man.wind_model()
     wv = (0.0, 0.0, 0.0) if wind is None else tuple(float(v) for v in wind.mean_velocity_mps)
-    return OptimumProblem(x0=x0, target_m=end[6:9], q_ref=end[9:13],
+    return OptimumProblem(x0=x0, target_m=end[M.IP], q_ref=end[M.IQ],
                           duration_s=float(man.duration_s), tolerance_m=float(man.tolerance_m),
                           wind_mps=wv)  # fmt: skip
 

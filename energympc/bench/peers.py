@@ -1,0 +1,360 @@
+"""The side-by-side benchmark of ``energympc bench --peers``: energympc's embedded RTI beside
+acados's (:mod:`.acados`: the peer's environment, worker and controller), on the identical OCP.
+
+:func:`run_peer_bench`, one invocation, one machine:
+1. converged solutions of the first OCP from the same hover guess (energympc: embedded SQP,
+   ``mode="converged"``; acados: SQP with a merit line search): first controls compared; and,
+   since the OCP is nonconvex and the two may end in different local optima, each solver
+   started at the other's optimum (an identical OCP stays there);
+2. a closed loop flown by energympc's RTI (its states and plans recorded) and one flown by
+   acados's RTI, same simulator, scenario and delay: both closed-loop costs
+   (:func:`energympc.control.nmpc.closed_loop_cost`); and both converged SQPs at every tenth state
+   of energympc's loop, started from the same guess (the plan its RTI flew there): first controls
+   compared (``converged_along_loop``);
+3. the recorded state sequence replayed to both RTI controllers, interleaved step by step (the
+   one that goes first alternates), ``passes`` times: wall time per step as called from Python
+   (energympc: ``NMPCController.step``; acados: setting x_0, ``solve()``, reading u_0, timed in
+   its worker), the thread CPU time of the same (what is left without the preemption of a
+   shared machine) and the C-only part (energympc: prep_ms + feedback_ms; acados: its
+   ``time_tot``). The cold first step of each pass is left out of the statistics.
+
+Warm starts differ as each solver is normally used: acados starts from its previous iterate
+(unshifted) and sets the stage parameters only when they changed (never on a set point), while
+energympc's step shifts its plan by the elapsed time and packs its parameters every call, inside
+its timed step. Both use the same parameter vector and, on the cold first step, the same hover
+guess converged by their own SQP.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from .acados import AcadosController, AcadosPeer, PeerBuildError
+
+
+class _Recording:
+    """Wraps a controller and records the (t, x) it is asked for, and the plan it returned."""
+
+    def __init__(self, ctrl):
+        self.ctrl, self.name, self.states, self.plans = ctrl, ctrl.name, [], []
+
+    def reset(self, x0=None, t0: float = 0.0):
+        self.states, self.plans = [], []
+        self.ctrl.reset(x0, t0)
+
+    def step(self, t, x, reference):
+        self.states.append((float(t), np.array(x, float)))
+        u, info = self.ctrl.step(t, x, reference)
+        self.plans.append((info.get("predicted_x"), info.get("predicted_u")))
+        return u, info
+
+
+def _converged_along_loop(emb, peer, aco, rec, reference, cfg, stride: int) -> dict:
+    """Both converged SQPs at every ``stride``-th state of energympc's closed loop (the cold
+    first one left out), each started from the same guess: the plan energympc's RTI flew at
+    that state (the warm start a converged MPC has in flight). First controls compared."""
+    rows = []
+    for i in range(stride, len(rec.states), stride):
+        (t, x), (X, U) = rec.states[i], rec.plans[i]
+        if X is None or U is None:
+            continue
+        X = np.asarray(X, float)[:, : emb.ocp.nx]
+        P = aco.parameters(t, reference)
+        r = emb.solver.solve(x, P, cfg, emb.ocp.pack_w(X, U), max_iter=500, tol=1e-10,
+                             exact=True)  # fmt: skip
+        u_e = emb.ocp.unpack(r["w"])[1][0]
+        a = peer.solve(x, P, X, U)
+        rows.append({"t_s": t, "u0_max_abs_diff": float(np.max(np.abs(np.asarray(a["u0"]) - u_e))),
+                     "energympc_cost": float(r["cost"]), "acados_cost": float(a["cost"]),
+                     "energympc_status": r["status"], "acados_status": int(a["status"]),
+                     "energympc_iterations": int(r["iterations"]),
+                     "acados_iterations": int(a["sqp_iter"])})  # fmt: skip
+    du = [row["u0_max_abs_diff"] for row in rows]
+    return {"states": len(rows), "u0_max_abs_diff_max": float(max(du)) if du else math.nan,
+            "u0_max_abs_diff_median": float(np.median(du)) if du else math.nan,
+            "all_converged": all(r["energympc_status"] == "ok" and r["acados_status"] == 0
+                                 for r in rows),
+            "per_state": rows}  # fmt: skip
+
+
+def _stats(ms) -> tuple[float, float]:
+    a = np.asarray(ms, float)
+    return float(np.median(a)), float(np.percentile(a, 99))
+
+
+def run_peer_bench(cfg, params, x0, reference, duration_s: float = 3.0, passes: int = 5,
+                   peer: AcadosPeer | None = None, case: str = "",
+                   converged_stride: int = 10) -> dict:  # fmt: skip
+    """Side-by-side benchmark of energympc's embedded RTI and acados's (module docstring):
+    1. :func:`_first_ocp`, 2. :func:`_closed_loops`, 3. :func:`_replay`; ``peer``: a running
+    acados worker (default: one started here and closed at the end)."""
+    load_before = os.getloadavg()
+    own = peer is None
+    t_start = time.perf_counter()
+    peer = peer or AcadosPeer(cfg)
+    try:
+        aco = AcadosController(peer, cfg, params)
+        first = _first_ocp(cfg, params, x0, reference, peer, aco)
+        loops = _closed_loops(cfg, params, x0, reference, duration_s, peer, aco, first["emb"],
+                              converged_stride)  # fmt: skip
+        replay = _replay(loops["rti"], peer, aco, loops["rec"].states, reference, cfg, passes)
+    finally:
+        if own:
+            peer.close()
+    return {
+        "case": f"{case + ', ' if case else ''}H={cfg.horizon_s:g} s, N={cfg.nodes}, "
+                f"RK4x{cfg.rk4_substeps}, closed loop {duration_s:g} s",
+        "rti_steps_timed": len(replay["e_ms"]), "passes": passes,
+        **_timing_figures(replay),
+        **_agreement_figures(first, loops["along"]),
+        **_loop_figures(loops, reference, cfg),
+        **_provenance(peer),
+        "wall_s": time.perf_counter() - t_start,
+        "load_average_before": list(load_before),
+        "load_average_after": list(os.getloadavg()),
+    }  # fmt: skip
+
+
+def run_peer_case(duration_s: float = 3.0) -> dict:
+    """:func:`run_peer_bench` on the report's benchmark case (:mod:`.case`) with the shipped
+    parameters and NMPC configuration, closed loops of ``duration_s`` [s]."""
+    from ..control.nmpc import NMPCConfig
+    from ..vehicle.parameters import load_params
+    from .case import benchmark_case
+
+    x0, ref = benchmark_case()
+    return run_peer_bench(NMPCConfig.from_constraints(), load_params(), x0, ref, duration_s,
+                          case="pitch -30 deg recovery, 50 Hz")  # fmt: skip
+
+
+def _first_ocp(cfg, params, x0, reference, peer, aco) -> dict:
+    """1. The first OCP converged by both from the same hover guess, and each solver started at
+    the other's optimum (the OCP is nonconvex: from the same guess the two SQPs may end in
+    different local optima; an identical OCP stays at the other's)."""
+    from ..control.nmpc import NMPCController
+
+    emb = NMPCController(cfg, solver="embedded", mode="converged", params=params, tol=1e-10,
+                         max_iter=500)  # fmt: skip
+    u_e, info_e = emb.step(0.0, x0, reference)
+    X, U = aco.hover_guess(x0)
+    P0 = aco.parameters(0.0, reference)
+    sol = peer.solve(x0, P0, X, U)
+    at_e = peer.solve(x0, P0, info_e["predicted_x"], info_e["predicted_u"])
+    w_a = emb.ocp.pack_w(np.array(sol["X"]), np.array(sol["U"]))
+    r_at_a = emb.solver.solve(x0, P0, cfg, w_a, max_iter=500, tol=1e-10, exact=True)
+    return {"emb": emb, "u_e": u_e, "info_e": info_e, "sol": sol, "u_a": np.asarray(sol["u0"]),
+            "at_e": at_e, "r_at_a": r_at_a,
+            "u_e_at_a": emb.ocp.unpack(r_at_a["w"])[1][0]}  # fmt: skip
+
+
+def _closed_loops(cfg, params, x0, reference, duration_s, peer, aco, emb, stride) -> dict:
+    """2. A closed loop flown by energympc's RTI (its states and plans recorded), one flown by
+    acados's, same simulator and scenario; both converged SQPs along the first
+    (:func:`_converged_along_loop`)."""
+    from ..control.nmpc import NMPCController
+    from ..simulation import simulate
+
+    rti = NMPCController(cfg, solver="embedded", mode="rti", params=params)
+    rec = _Recording(rti)
+    sim_e = simulate(rec, reference, duration_s, params, x0=x0)
+    sim_a = simulate(aco, reference, duration_s, params, x0=x0)
+    along = _converged_along_loop(emb, peer, aco, rec, reference, cfg, stride)
+    return {"rti": rti, "rec": rec, "sim_e": sim_e, "sim_a": sim_a, "along": along}
+
+
+def _replay(rti, peer, aco, states, reference, cfg, passes: int) -> dict:
+    """3. The recorded state sequence replayed to both RTI controllers, interleaved step by step
+    (the one that goes first alternates), ``passes`` times; per timed step: wall, C-only and
+    thread CPU times [ms] of both, who went first, and the controls' largest difference."""
+    rep = {k: [] for k in ("e_ms", "e_c", "e_cpu", "a_ms", "a_c", "a_cpu", "du", "e_first")}
+    for p in range(passes):
+        rti.reset(None)
+        aco.reset()
+        for i, (t, x) in enumerate(states):
+            P = aco.parameters(t, reference)  # outside acados's timed part
+            X, U = aco.hover_guess(x) if i == 0 else (None, None)
+            res = {}
+            for who in ("e", "a") if (i + p) % 2 == 0 else ("a", "e"):
+                if who == "e":
+                    t0 = time.perf_counter()
+                    u, info = rti.step(t, x, reference)
+                    res["e"] = ((time.perf_counter() - t0) * 1e3, info, u)
+                else:
+                    res["a"] = peer.step(x, P, X, U)
+            if i == 0:  # the cold first step converges in both: not an RTI step
+                continue
+            wall, info, u = res["e"]
+            if not info["ok"] or res["a"]["status"] != 0:
+                raise PeerBuildError(f"RTI step failed at t = {t:.2f} s (energympc "
+                                     f"{info['status']}, acados status "
+                                     f"{res['a']['status']})")  # fmt: skip
+            rep["e_ms"].append(wall)
+            rep["e_first"].append((i + p) % 2 == 0)  # energympc's step ran before acados's
+            # (.get: the solver's info keys are being reworked elsewhere)
+            rep["e_c"].append(info.get("prep_ms", np.nan) + info.get("feedback_ms", np.nan))
+            rep["e_cpu"].append(info.get("cpu_ms", np.nan))
+            rep["a_ms"].append(res["a"]["ms"])
+            rep["a_c"].append(res["a"]["c_ms"])
+            rep["a_cpu"].append(res["a"]["cpu_ms"])
+            rep["du"].append(float(np.max(np.abs(u - np.clip(res["a"]["u"], cfg.u_lower,
+                                                             cfg.u_upper)))))  # fmt: skip
+    return rep
+
+
+def _timing_figures(rep: dict) -> dict:
+    """Median and p99 step times [ms] of both (wall, C part, thread CPU), their ratios, the
+    medians by who went first, and the controls' agreement on the same states."""
+    em, ep = _stats(rep["e_ms"])
+    am, ap = _stats(rep["a_ms"])
+    ecm, ecp = _stats(rep["e_c"])
+    acm, acp = _stats(rep["a_c"])
+    ecpu, acpu = float(np.median(rep["e_cpu"])), float(np.median(rep["a_cpu"]))
+    first = np.array(rep["e_first"])
+    e_ms, a_ms = np.asarray(rep["e_ms"]), np.asarray(rep["a_ms"])
+    by_order = {  # loaded machine: a step's wall time depends on what ran just before it
+        "energympc_when_first": float(np.median(e_ms[first])),
+        "energympc_when_second": float(np.median(e_ms[~first])),
+        "acados_when_first": float(np.median(a_ms[~first])),
+        "acados_when_second": float(np.median(a_ms[first])),
+    }
+    du = rep["du"]
+    return {
+        "energympc_rti_ms_median": em, "energympc_rti_ms_p99": ep,
+        "acados_rti_ms_median": am, "acados_rti_ms_p99": ap,
+        "ratio": em / am,
+        "target_ratio": 0.35,
+        "energympc_rti_c_ms_median": ecm, "energympc_rti_c_ms_p99": ecp,
+        "acados_rti_c_ms_median": acm, "acados_rti_c_ms_p99": acp,
+        "ratio_c": ecm / acm,
+        "rti_ms_median_by_order": by_order,
+        "energympc_rti_cpu_ms_median": ecpu, "acados_rti_cpu_ms_median": acpu,
+        "ratio_cpu": ecpu / acpu,
+        "rti_u_max_abs_diff_median": float(np.median(du)),
+        "rti_u_max_abs_diff_max": float(np.max(du)),
+    }  # fmt: skip
+
+
+def _agreement_figures(first: dict, along: dict) -> dict:
+    """The converged solutions compared: first controls from the same hover guess, at each
+    other's optimum and along energympc's loop; costs, statuses and iterations."""
+    u_e, u_a, at_e, r_at_a = first["u_e"], first["u_a"], first["at_e"], first["r_at_a"]
+    u_e_at_a, info_e, sol = first["u_e_at_a"], first["info_e"], first["sol"]
+    return {
+        "energympc_u0_converged": [float(v) for v in u_e],
+        "acados_u0_converged": u_a.tolist(),
+        "u0_max_abs_diff": float(np.max(np.abs(u_a - u_e))),
+        "u0_agree_1e-4": bool(np.max(np.abs(u_a - u_e)) <= 1e-4),
+        "converged_along_loop": along,
+        "u0_agree_1e-4_along_loop": bool(along["states"] > 0 and along["all_converged"]
+                                         and along["u0_max_abs_diff_max"] <= 1e-4),
+        "u0_agree_1e-4_at_each_others_optimum": bool(
+            max(abs(np.asarray(at_e["u0"]) - u_e).max(), abs(u_e_at_a - u_a).max()) <= 1e-4),
+        "acados_at_energympc_optimum": {
+            "u0_max_abs_diff": float(np.max(np.abs(np.asarray(at_e["u0"]) - u_e))),
+            "cost": float(at_e["cost"]), "status": int(at_e["status"]),
+            "iterations": int(at_e["sqp_iter"])},
+        "energympc_at_acados_optimum": {
+            "u0_max_abs_diff": float(np.max(np.abs(u_e_at_a - u_a))),
+            "cost": float(r_at_a["cost"]), "status": r_at_a["status"],
+            "iterations": int(r_at_a["iterations"])},
+        "energympc_converged_cost": float(info_e["cost"]),
+        "acados_converged_cost": float(sol["cost"]),
+        "energympc_converged_status": info_e["status"],
+        "energympc_converged_iterations": int(info_e["iterations"]),
+        "acados_converged_status": int(sol["status"]),
+        "acados_converged_iterations": int(sol["sqp_iter"]),
+    }  # fmt: skip
+
+
+def _loop_figures(loops: dict, reference, cfg) -> dict:
+    """Closed-loop cost (:func:`energympc.control.nmpc.closed_loop_cost`), final position error
+    [m] and failures of the two closed loops."""
+    from ..simulation.cost import closed_loop_cost
+
+    sim_e, sim_a = loops["sim_e"], loops["sim_a"]
+    return {
+        "energympc_closed_loop_cost": closed_loop_cost(sim_e.df, reference, cfg),
+        "acados_closed_loop_cost": closed_loop_cost(sim_a.df, reference, cfg),
+        "energympc_final_position_error_m": float(sim_e.metrics["final_position_error_m"]),
+        "acados_final_position_error_m": float(sim_a.metrics["final_position_error_m"]),
+        "energympc_closed_loop_failures": int(sim_e.metrics["controller_failures"]),
+        "acados_closed_loop_failures": int(sim_a.metrics["controller_failures"]),
+    }
+
+
+def _provenance(peer) -> dict:
+    """Versions of both sides and the acados build's options and cache state."""
+    import casadi as ca
+
+    from .. import __version__
+
+    return {
+        "versions": {
+            "energympc": __version__,
+            "python": sys.version.split()[0],
+            "casadi": ca.__version__,
+            "acados_venv": peer.info["versions"],
+        },
+        "acados_options": peer.info["options"],
+        "acados_build_cached": peer.info["cached"],
+        "acados_build_s": peer.info["build_s"],
+    }
+
+
+def format_peer_table(r: dict) -> str:
+    v = r["versions"]
+    rows = [
+        ("RTI step median [ms] (wall, from Python)", "energympc_rti_ms_median",
+         "acados_rti_ms_median"),
+        ("RTI step p99 [ms]", "energympc_rti_ms_p99", "acados_rti_ms_p99"),
+        ("RTI step thread CPU median [ms]", "energympc_rti_cpu_ms_median",
+         "acados_rti_cpu_ms_median"),
+        ("RTI C part median [ms]", "energympc_rti_c_ms_median", "acados_rti_c_ms_median"),
+        ("converged cost (first OCP)", "energympc_converged_cost", "acados_converged_cost"),
+        ("closed-loop cost", "energympc_closed_loop_cost", "acados_closed_loop_cost"),
+        ("final position error [m]", "energympc_final_position_error_m",
+         "acados_final_position_error_m"),
+    ]  # fmt: skip
+    out = [f"energympc bench --peers: {r['case']}", "",
+           f"{'':<42}{'energympc':>12}{'acados':>12}"]  # fmt: skip
+    out += [f"{label:<42}{r[a]:>12.4f}{r[b]:>12.4f}" for label, a, b in rows]
+    out += [
+        "",
+        f"ratio energympc / acados (RTI median, wall): {r['ratio']:.3f} (target <= "
+        f"{r['target_ratio']}); thread CPU time: {r['ratio_cpu']:.3f}; C part only: "
+        f"{r['ratio_c']:.3f}",
+        f"converged first control, both started from energympc's RTI plan at "
+        f"{r['converged_along_loop']['states']} states of the closed loop: max |du0| = "
+        f"{r['converged_along_loop']['u0_max_abs_diff_max']:.1e} (must be <= 1e-4), median "
+        f"{r['converged_along_loop']['u0_max_abs_diff_median']:.1e}",
+        f"converged first OCP from the same hover guess: max |du0| = "
+        f"{r['u0_max_abs_diff']:.1e}, costs {r['energympc_converged_cost']:.6f} / "
+        f"{r['acados_converged_cost']:.6f} (a nonconvex OCP: each SQP may end in another local "
+        f"optimum); SQP iterations energympc {r['energympc_converged_iterations']}, acados "
+        f"{r['acados_converged_iterations']}",
+        f"each solver started at the other's optimum: acados at energympc's max |du0| "
+        f"{r['acados_at_energympc_optimum']['u0_max_abs_diff']:.1e} (cost "
+        f"{r['acados_at_energympc_optimum']['cost']:.6f}), energympc at acados's "
+        f"{r['energympc_at_acados_optimum']['u0_max_abs_diff']:.1e} (cost "
+        f"{r['energympc_at_acados_optimum']['cost']:.6f})",
+        "RTI wall median by order [ms]: energympc first {energympc_when_first:.3f}, second "
+        "{energympc_when_second:.3f}; acados first {acados_when_first:.3f}, second "
+        "{acados_when_second:.3f}".format(**r["rti_ms_median_by_order"]),
+        f"RTI controls on the same states: max |du| median {r['rti_u_max_abs_diff_median']:.1e}, "
+        f"max {r['rti_u_max_abs_diff_max']:.1e} ({r['rti_steps_timed']} steps, {r['passes']} "
+        "interleaved passes)",
+        f"energympc {v['energympc']} (Python {v['python']}, CasADi {v['casadi']}); acados "
+        f"comma-deps-acados {v['acados_venv']['comma_deps_acados']} (Python "
+        f"{v['acados_venv']['python']}, CasADi {v['acados_venv']['casadi']})",
+        "load average before "
+        + ", ".join(f"{x:.2f}" for x in r["load_average_before"])
+        + "; after "
+        + ", ".join(f"{x:.2f}" for x in r["load_average_after"])
+        + f" (2 cores); wall {r['wall_s']:.1f} s",
+    ]
+    return "\n".join(out)
