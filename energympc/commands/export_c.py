@@ -19,8 +19,10 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ..bench.export import export_project
+    from ..report.outputs import check_output_dir
     from ..vehicle.parameters import load_constraints, load_params
 
+    check_output_dir(args.directory, "DIR")
     params = load_params(args.params)
     constraints = load_constraints(args.constraints) if args.constraints else None
     paths = export_project(args.directory, params=params, constraints=constraints)

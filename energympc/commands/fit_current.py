@@ -109,6 +109,7 @@ def run(args) -> int:
     from ..identification.current import fit_current
     from ..identification.paramfile import base_params, updated, write_params
     from ..identification.report import current_lines_from_dict, write_current_report
+    from ..io.atomic import final_paths, staged_folder
     from ..report.outputs import check_output_dir, check_output_file
     from ._common import print_json
 
@@ -151,7 +152,8 @@ def run(args) -> int:
                              "battery.source": sec["source"]}, args.params)  # fmt: skip
     written = []
     if args.out:
-        written += [str(p) for p in write_current_report(fit, args.out)]
+        with staged_folder(args.out) as tmp:  # the report all or none
+            written += [str(p) for p in final_paths(write_current_report(fit, tmp), tmp, args.out)]
     if new is not None:
         written.append(str(write_params(new, args.params, "energympc fit-current")))
     d = fit.as_dict()

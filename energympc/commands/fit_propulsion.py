@@ -67,6 +67,7 @@ def run(args) -> int:
 
     if args.esc_range[1] <= args.esc_range[0]:
         raise InputError(f"--esc-range: expected LO < HI, got {args.esc_range}")
+    from ..io.atomic import final_paths, staged_folder
     from ..report.outputs import check_output_dir, check_output_file
 
     if args.out:  # outputs checked before the fit runs (nothing created by the check)
@@ -91,7 +92,9 @@ def run(args) -> int:
         new = updated(base, params_updates(fit), args.params)  # validated before writing
     written = []
     if args.out:
-        written += [str(p) for p in write_propulsion_report(fit, args.out)]
+        with staged_folder(args.out) as tmp:  # the report all or none
+            paths = write_propulsion_report(fit, tmp)
+        written += [str(p) for p in final_paths(paths, tmp, args.out)]
     if new is not None:
         written.append(str(write_params(new, args.params, "energympc fit-propulsion")))
     if args.json:

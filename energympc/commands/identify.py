@@ -28,6 +28,7 @@ def run(args) -> int:
     from ..identification.paramfile import base_params, updated, write_params
     from ..identification.pipeline import identify
     from ..identification.report import summary_lines, write_report
+    from ..io.atomic import final_paths, staged_folder
     from ..report.outputs import check_output_dir, check_output_file
     from ..vehicle.parameters import load_params
     from ._common import print_json
@@ -55,13 +56,14 @@ def run(args) -> int:
     written = []
     if args.out:
         stems = {}
-        for r in results:
-            from pathlib import Path
+        with staged_folder(args.out) as tmp:  # every experiment's report or none
+            for r in results:
+                from pathlib import Path
 
-            stem = Path(r.source).stem
-            stems[stem] = stems.get(stem, 0) + 1
-            stem = stem if stems[stem] == 1 else f"{stem}_{stems[stem]}"
-            written += [str(p) for p in write_report(r, args.out, stem)]
+                stem = Path(r.source).stem
+                stems[stem] = stems.get(stem, 0) + 1
+                stem = stem if stems[stem] == 1 else f"{stem}_{stems[stem]}"
+                written += [str(p) for p in final_paths(write_report(r, tmp, stem), tmp, args.out)]
     if new is not None:
         written.append(str(write_params(new, args.params, "energympc identify")))
     if args.json:

@@ -8,6 +8,7 @@ created by the check itself. The writes themselves go through :mod:`energympc.io
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import tempfile
@@ -57,6 +58,7 @@ def _probe(path: Path, option: str, leaf_is_dir: bool) -> None:
 def _checked(fn):
     """OSError raised while looking at the path (over-long names, loops) -> InputError."""
 
+    @functools.wraps(fn)
     def wrapper(path, option=None):
         option = option or fn.__defaults__[0]
         try:
@@ -66,8 +68,6 @@ def _checked(fn):
                 f"{option}: cannot write '{path}': {e.strerror or e.__class__.__name__}"
             ) from None
 
-    wrapper.__doc__, wrapper.__name__ = fn.__doc__, fn.__name__
-    wrapper.__wrapped__ = fn
     return wrapper
 
 
