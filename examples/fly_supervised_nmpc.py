@@ -15,18 +15,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 from _common import out_dir  # noqa: E402
 
 import energympc as em  # noqa: E402
+from energympc.supervisor.build import build_supervised_nmpc  # noqa: E402
 
 out = out_dir(__doc__)
 params, constraints = em.load_params(), em.load_constraints()
 man = em.get_manoeuvre("relocate_2m")  # 2 m north in 5 s
 x0 = man.x0(params)
 
-nmpc = em.build_nmpc(params, constraints)  # solver "embedded", mode "rti"
-nmpc.update_tuning(**em.normalised_tuning(nmpc, params, man.reference(), x0, w=0.3,
-                                          measure="charge"))  # fmt: skip
-# deadline measured on this thread's CPU time: other processes sharing the machine (a laptop,
-# CI) do not count against the NMPC; on the flight computer use the default "wall"
-ctrl = em.build_supervised(params, constraints, nmpc, config=em.SupervisorConfig(clock="cpu"))
+# the embedded NMPC (solver "embedded", mode "rti") with w = 0.3 on charge, its scales from the
+# manoeuvre's first OCP, supervised. Deadline measured on this thread's CPU time: other
+# processes sharing the machine (a laptop, CI) do not count against the NMPC; on the flight
+# computer use the default "wall"
+ctrl = build_supervised_nmpc(params, constraints, man.reference(), x0, w_energy=0.3,
+                             measure="charge", config=em.SupervisorConfig(clock="cpu"))  # fmt: skip
 res = em.simulate(ctrl, man.reference(), man.duration_s, params, x0=x0,
                   wind=em.Wind(speed_mps=2.0, from_deg=0.0))  # fmt: skip
 

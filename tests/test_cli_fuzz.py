@@ -286,7 +286,7 @@ def cheap_runs():
     import energympc.simulation as sim
     import energympc.studies.bound as bound
     import energympc.studies.executors as ex
-    import energympc.studies.pareto as pareto
+    import energympc.studies.sweep as sweep
     import energympc.supervisor.build as builders
     from energympc.limits import check_run_size
     from energympc.vehicle.model import param_vector
@@ -334,8 +334,8 @@ def cheap_runs():
         return [write_text(Path(out_dir) / f"{prefix}{k}.png", f"{len(result.df)} rows\n")
                 for k in ("states", "inputs", "current", "soc")]  # fmt: skip
 
-    patches = [(sim, "simulate", short_simulate), (pareto, "_sweep", stop),
-               (pareto, "_controller", lambda *a, **k: None), (ex, "run_tasks", stop),
+    patches = [(sim, "simulate", short_simulate), (sweep, "_sweep", stop),
+               (sweep, "controller_for", lambda *a, **k: None), (ex, "run_tasks", stop),
                (ex, "executor_session", lambda *a, **k: contextlib.nullcontext()),
                (bound, "solve_bound", stop), (plots, "save_run_plots", quick_plots),
                (builders, "build_nmpc", reused_nmpc)]  # fmt: skip

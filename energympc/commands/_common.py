@@ -153,26 +153,13 @@ def add_plant_arguments(p) -> None:
     )
 
 
-def plant_from_args(args, params, wind=None):
-    """(wind, mismatch, plant_params, delay_s) from the :func:`add_plant_arguments` options, on
-    top of the manoeuvre's ``wind``; validates the rate ratio before anything runs."""
-    from ..errors import InputError
-    from ..simulation import Wind
-    from ..vehicle.mismatch import Mismatch
+def plant_options(args):
+    """The :func:`add_plant_arguments` options as a
+    :class:`~energympc.simulation.plant_options.PlantOptions`."""
+    from ..simulation.plant_options import PlantOptions
 
-    if args.wind_speed is not None or args.wind_from is not None or args.gust is not None:
-        base = wind or Wind(0.0, 45.0, 0.0)
-        wind = Wind(
-            base.speed_mps if args.wind_speed is None else args.wind_speed,
-            base.from_deg if args.wind_from is None else args.wind_from,
-            base.gust_std_mps if args.gust is None else args.gust,
-        )
-    mismatch = Mismatch.parse(args.mismatch) if args.mismatch else Mismatch()
-    ratio = args.plant_rate / args.control_rate
-    if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
-        raise InputError(
-            f"--plant-rate/--control-rate: plant rate {args.plant_rate:g} Hz must be an integer "
-            f"multiple of the control rate {args.control_rate:g} Hz"
-        )
-    delay_s = params.input_delay_s if args.delay_ms is None else args.delay_ms / 1000.0
-    return wind, mismatch, mismatch.apply(params), delay_s
+    return PlantOptions(
+        wind_speed_mps=args.wind_speed, wind_from_deg=args.wind_from, gust_std_mps=args.gust,
+        mismatch=args.mismatch, seed=args.seed, delay_ms=args.delay_ms,
+        plant_rate_hz=args.plant_rate, control_rate_hz=args.control_rate,
+    )  # fmt: skip

@@ -9,9 +9,6 @@ resumes); ``<out>/<study-id>/robustness_runs.csv`` and ``summary.json`` are writ
 
 from __future__ import annotations
 
-import time
-
-from ..errors import InputError
 from ._common import (
     add_initial_soc_argument,
     nonneg_float,
@@ -91,121 +88,40 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from ..io.atomic import write_csv, write_json
     from ..report.outputs import check_output_dir
-    from ..simulation.manoeuvres import get_manoeuvre
-    from ..studies.executors import parse_executor, run_tasks
-    from ..studies.robustness import SETTINGS, default_tasks, run_case, summarise
-    from ..studies.store import ResultStore, check_study_id
+    from ..studies.robustness import StudyRequest, run_study
 
-    settings = [s.strip() for s in args.settings.split(",") if s.strip()]
-    bad = [s for s in settings if s not in SETTINGS]
-    if bad or not settings:
-        raise InputError(
-            f"--settings: expected a comma list of {', '.join(SETTINGS)}, got {args.settings!r}"
-        )
-    if not args.w_energy < 1:
-        raise InputError(f"--w-energy: expected a weight in [0, 1), got {args.w_energy:g}")
-    if args.initial_soc_range and args.initial_soc_range[0] > args.initial_soc_range[1]:
-        lo, hi = args.initial_soc_range
-        raise InputError(f"--initial-soc-range: expected LO <= HI, got {lo:g} {hi:g}")
-    initial_soc = tuple(args.initial_soc_range) if args.initial_soc_range else args.initial_soc
-    soc_values = initial_soc if isinstance(initial_soc, tuple) else (initial_soc,)
-    parse_executor(args.executor)
-    get_manoeuvre(args.manoeuvre)
-    sup = "nosup" if args.no_supervisor else "sup"
-    study_id = check_study_id(
-        args.study_id
-        or f"robust-{args.manoeuvre}-{sup}-w{args.w_energy:g}-i{args.integral_gain:g}"
-        f"-wind{args.wind_max:g}-{args.clock}"
-        + (f"-soc{'-'.join(f'{v:g}' for v in soc_values)}" if initial_soc is not None else "")
-        + f"-s{args.seed}"
-    )
-    extra = {
-        "clock": args.clock,
-        "integral_gain_per_s": args.integral_gain,
-        "wind_max_mps": args.wind_max,
-        "gust_max_mps": args.gust_max,
-        "success_m": args.success_m,
-    }
-    if initial_soc is not None:  # absent by default: the ids of earlier studies stay valid
-        extra["initial_soc"] = list(initial_soc) if isinstance(initial_soc, tuple) else initial_soc
-    tasks = default_tasks(
-        args.runs,
-        manoeuvre=args.manoeuvre,
-        settings=settings,
-        w_energy=args.w_energy,
-        supervisor=not args.no_supervisor,
-        seed0=args.seed,
-        **extra,
-    )
-    definition = {
-        "manoeuvre": args.manoeuvre,
-        "w_energy": args.w_energy,
-        "supervisor": sup,
-        **extra,
-        "seed0": args.seed,
-    }
-    store = ResultStore(check_output_dir(args.out, "--out"), study_id, definition)
-    wall = time.perf_counter()
-    rows = run_tasks(
-        run_case,
-        tasks,
-        executor=args.executor,
-        workers=args.workers,
-        store=store,
+    soc = tuple(args.initial_soc_range) if args.initial_soc_range else args.initial_soc
+    req = StudyRequest(
+        runs=args.runs, manoeuvre=args.manoeuvre, settings=args.settings,
+        w_energy=args.w_energy, supervisor=not args.no_supervisor, wind_max_mps=args.wind_max,
+        gust_max_mps=args.gust_max, success_m=args.success_m,
+        integral_gain_per_s=args.integral_gain, clock=args.clock, initial_soc=soc,
+        seed0=args.seed, executor=args.executor, workers=args.workers, study_id=args.study_id,
         progress=not args.no_progress,
-        desc="robustness",
-    )
-    wall = time.perf_counter() - wall
-    errors = [r for r in rows if "error" in r]
-    good = [r for r in rows if "error" not in r]
-    per = summarise(good)
-    head = per.get("energy") or per[settings[0]] if per else {}
-    summary = {
-        "study_id": study_id,
-        "manoeuvre": args.manoeuvre,
-        "supervisor": not args.no_supervisor,
-        "runs": head.get("runs", 0),
-        "headline_setting": "energy" if "energy" in per else settings[0],
-        "success_rate": head.get("success_rate"),
-        "fallback_rate": head.get("fallback_rate"),
-        "charge_mah_p50": head.get("charge_mah_p50"),
-        "charge_mah_p95": head.get("charge_mah_p95"),
-        "initial_soc": initial_soc,
-        "min_cell_voltage_v": min((r["min_cell_voltage_v"] for r in good), default=None),
-        "cutoff_crossings": sum(len(v["cutoff_crossings"]) for v in per.values()),
-        "settings": per,
-        "errors": [{"task_id": r["task_id"], "error": r["error"]} for r in errors],
-        "wall_s": wall,
-        "executor": args.executor,
-    }
-    import pandas as pd
-
-    folder = store.folder
-    if good:
-        write_csv(folder / "robustness_runs.csv", pd.DataFrame(good))
-    write_json(folder / "summary.json", summary)
+    )  # fmt: skip
+    study = run_study(req, check_output_dir(args.out, "--out"))
     if args.json:
-        print_json(summary)
-    else:
+        print_json(study.summary)
+        return 1 if study.errors else 0
+    s = study.summary
+    print(
+        f"robustness of the {'supervised ' if s['supervisor'] else ''}NMPC on "
+        f"{s['manoeuvre']}: {len(study.rows)} runs in {s['wall_s']:.0f} s ({s['executor']})"
+    )
+    for name, v in s["settings"].items():
         print(
-            f"robustness of the {'supervised ' if not args.no_supervisor else ''}NMPC on "
-            f"{args.manoeuvre}: {len(good)} runs in {wall:.0f} s ({args.executor})"
+            f"  {name:9s} success {100 * v['success_rate']:.1f} % of {v['runs']}, fallback in "
+            f"{100 * v['fallback_rate']:.1f} % of runs, final error p95 "
+            f"{v['final_error_m_p95']:.3f} m, charge p50 {v['charge_mah_p50']:.1f} / p95 "
+            f"{v['charge_mah_p95']:.1f} mAh, min cell "
+            f"{_fmt(v['min_cell_voltage_v_min'], '.3f')} V, below the cut-off in "
+            f"{len(v['cutoff_crossings'])} runs"
         )
-        for s, v in per.items():
-            print(
-                f"  {s:9s} success {100 * v['success_rate']:.1f} % of {v['runs']}, fallback in "
-                f"{100 * v['fallback_rate']:.1f} % of runs, final error p95 "
-                f"{v['final_error_m_p95']:.3f} m, charge p50 {v['charge_mah_p50']:.1f} / p95 "
-                f"{v['charge_mah_p95']:.1f} mAh, min cell "
-                f"{_fmt(v['min_cell_voltage_v_min'], '.3f')} V, below the cut-off in "
-                f"{len(v['cutoff_crossings'])} runs"
-            )
-        if errors:
-            print(f"  {len(errors)} runs raised (first: {errors[0]['error']})")
-        print(f"  wrote {folder}/robustness_runs.csv and summary.json")
-    return 1 if errors else 0
+    if study.errors:
+        print(f"  {len(study.errors)} runs raised (first: {study.errors[0]['error']})")
+    print(f"  wrote {study.folder}/robustness_runs.csv and summary.json")
+    return 1 if study.errors else 0
 
 
 def _fmt(v, spec: str) -> str:

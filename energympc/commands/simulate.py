@@ -14,7 +14,7 @@ import math
 from ._common import (
     add_initial_soc_argument,
     add_plant_arguments,
-    plant_from_args,
+    plant_options,
     positive_float,
     print_json,
     with_initial_soc,
@@ -71,7 +71,9 @@ def run(args) -> int:
     from ..limits import check_run_size
     from ..report.outputs import check_output_dir
     from ..simulation import simulate
+    from ..simulation.flight import require_a_solve
     from ..simulation.manoeuvres import get_manoeuvre
+    from ..simulation.plant_options import plant_setup
     from ..simulation.registry import make_controller
     from ..vehicle.parameters import load_constraints, load_params
 
@@ -81,7 +83,8 @@ def run(args) -> int:
     constraints = load_constraints(args.constraints)
     man = get_manoeuvre(args.manoeuvre, args.manoeuvres)
     duration = args.duration if args.duration is not None else man.duration_s
-    wind, mismatch, plant_params, delay_s = plant_from_args(args, params, man.wind_model())
+    wind, mismatch, plant_params, delay_s = plant_setup(plant_options(args), params,
+                                                        man.wind_model())  # fmt: skip
     check_run_size(duration, args.plant_rate, args.control_rate, "--duration")
 
     controller = make_controller(
@@ -93,6 +96,7 @@ def run(args) -> int:
         control_rate_hz=args.control_rate, delay_s=delay_s, wind=wind, seed=args.seed,
         u_bounds=(constraints.u_lower, constraints.u_upper),
     )  # fmt: skip
+    require_a_solve(res, getattr(controller, "name", args.controller), constraints)
     m = dict(res.metrics)
     target = np.asarray(man.target_position(), float)
     final_pos = res.df[["pn_m", "pe_m", "pd_m"]].to_numpy()[-1]
@@ -118,14 +122,15 @@ def run(args) -> int:
     summary = _finite_or_none(summary)
 
     if out_dir is not None:
-        from ..io.atomic import write_csv, write_json
+        from ..io.atomic import staged_folder, write_csv, write_json
         from ..report.plots import save_run_plots
 
-        write_csv(out_dir / "run.csv", res.df)
-        write_csv(out_dir / "controls.csv", res.controls)
-        save_run_plots(res, out_dir, plant_params.battery["capacity_ah"],
-                       title=f"{man.id} ({summary['controller']})")  # fmt: skip
-        write_json(out_dir / "metrics.json", summary)
+        with staged_folder(out_dir) as tmp:  # all the files or none (Ctrl-C, a failed plot)
+            write_csv(tmp / "run.csv", res.df)
+            write_csv(tmp / "controls.csv", res.controls)
+            save_run_plots(res, tmp, plant_params.battery["capacity_ah"],
+                           title=f"{man.id} ({summary['controller']})")  # fmt: skip
+            write_json(tmp / "metrics.json", summary)
 
     if args.json:
         print_json(summary)

@@ -31,7 +31,7 @@ import numpy as np
 from ..control.reference import NREF, Reference, SetPoint, TimeSeries, _upright_quat
 from ..errors import InputError
 from ..vehicle import quaternion as quat
-from ..vehicle.model import IP, IQ
+from ..vehicle.model import IP, IQ, IV
 from ..vehicle.parameters import Num, Params, Str, Vec, read_yaml
 from ..vehicle.parameters import _validate as validate_schema
 
@@ -118,9 +118,9 @@ class Circle(Reference):
         else:
             xy = np.stack([c, s], axis=1)
             dxy = np.stack([-s, c], axis=1)
-        out[:, 0:2] = self.r * dxy * dphi[:, None]
+        out[:, IV.start : IV.start + 2] = self.r * dxy * dphi[:, None]
         out[:, IP] = self.centre
-        out[:, 6:8] += self.r * xy
+        out[:, IP.start : IP.start + 2] += self.r * xy
         out[:, IQ] = _upright_quat(np.full(t.size, self.yaw))
         return out
 

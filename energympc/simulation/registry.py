@@ -4,23 +4,28 @@ A factory is called as ``factory(params, constraints, **options)`` and returns a
 follows :class:`energympc.control.protocol.Controller`. Register another controller with::
 
     @register("my-ctrl", "one line for --help")
-    def _mine(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
-        return MyController(params, constraints)
+    def _mine(params, constraints, *, control_rate_hz=50.0):
+        return MyController(params, constraints, control_rate_hz)
 
-``energympc simulate`` passes ``control_rate_hz`` and ``delay_s`` (the input delay the plant has
-and the controller may compensate); a factory takes what it needs and ignores the rest.
+The simulator offers every controller ``control_rate_hz`` and ``delay_s`` (the input delay the
+plant has and the controller may compensate): a factory declares those of them it uses, and is
+not handed the others. Any other option must be a keyword of the factory: an unknown one is an
+:class:`~energympc.errors.InputError` naming the option and the controller.
 
 Imports live inside the factories so that listing the names stays cheap.
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 
 from ..errors import InputError
 from ..vehicle.parameters import Constraints, Params
 
 _FACTORIES: dict[str, tuple[Callable, str]] = {}
+# offered to every controller by the simulator; a factory that does not use one is not given it
+COMMON_OPTIONS = ("control_rate_hz", "delay_s")
 
 
 def register(name: str, help_text: str = ""):
@@ -44,18 +49,32 @@ def make_controller(name: str, params: Params, constraints: Constraints, **optio
         raise InputError(
             f"--controller: unknown controller '{name}'; available: {', '.join(available())}"
         )
-    return _FACTORIES[name][0](params, constraints, **options)
+    factory = _FACTORIES[name][0]
+    keywords, any_keyword = _keywords(factory)
+    for key in options:
+        if key not in keywords and key not in COMMON_OPTIONS and not any_keyword:
+            takes = ", ".join(sorted(keywords)) or "none"
+            raise InputError(f"controller '{name}': unknown option '{key}'; its options: {takes}")
+    given = {k: v for k, v in options.items() if k in keywords or any_keyword}
+    return factory(params, constraints, **given)
+
+
+def _keywords(factory) -> tuple[set[str], bool]:
+    """(keyword names ``factory`` takes after ``params, constraints``, whether it takes **kw)."""
+    ps = list(inspect.signature(factory).parameters.values())[2:]
+    names = {p.name for p in ps if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)}
+    return names, any(p.kind is p.VAR_KEYWORD for p in ps)
 
 
 @register("pid", "cascaded PID position/attitude controller (the report's main control)")
-def _pid(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
+def _pid(params, constraints, *, control_rate_hz=50.0, delay_s=None):
     from ..control.pid import CascadedPID
 
     return CascadedPID(params, constraints, delay_s=delay_s, control_rate_hz=control_rate_hz)
 
 
 @register("nmpc", "the report's tracking NMPC, embedded real-time SQP (RTI), delay-compensated")
-def _nmpc(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
+def _nmpc(params, constraints, *, delay_s=None):
     from ..control.delay import DelayCompensated
     from ..supervisor.build import build_nmpc
 
@@ -64,7 +83,7 @@ def _nmpc(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored
 
 
 @register("nmpc-ipopt", "the same NMPC solved to convergence by IPOPT (reference, slow)")
-def _nmpc_ipopt(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
+def _nmpc_ipopt(params, constraints, *, delay_s=None):
     from ..control.delay import DelayCompensated
     from ..supervisor.build import build_nmpc
 
@@ -73,7 +92,7 @@ def _nmpc_ipopt(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_i
 
 
 @register("supervised", "the NMPC with the safety supervisor and the PID fallback")
-def _supervised(params, constraints, *, control_rate_hz=50.0, delay_s=None, **_ignored):
+def _supervised(params, constraints, *, control_rate_hz=50.0, delay_s=None):
     from ..supervisor.build import build_nmpc, build_supervised
 
     return build_supervised(params, constraints, build_nmpc(params, constraints),

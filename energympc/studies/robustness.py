@@ -11,12 +11,51 @@ is NaN, and it ends within ``success_m`` of the reference.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
+
 SETTINGS = ("tracking", "energy")
+
+
+@dataclass(frozen=True)
+class StudyRequest:
+    """A robustness study as ``energympc robustness`` states it: ``runs`` per setting, energy
+    weight w in [0, 1) of the energy-aware setting, wind and gust maxima [m/s], success distance
+    [m], the supervisor's integrator gain [1/s] and deadline clock, the initial SOC [%] (None:
+    the parameters', a value, or a (lo, hi) range drawn per run), first seed, executor."""
+
+    runs: int = 200
+    manoeuvre: str = "relocate_2m"
+    settings: str | tuple = SETTINGS  # or a comma list: "tracking,energy"
+    w_energy: float = 0.5
+    supervisor: bool = True
+    wind_max_mps: float = 5.0
+    gust_max_mps: float = 1.0
+    success_m: float = 0.3
+    integral_gain_per_s: float = 1.0
+    clock: str = "cpu"
+    initial_soc: float | tuple | None = None
+    seed0: int = 0
+    executor: str = "local"
+    workers: int | None = None
+    study_id: str | None = None
+    progress: bool = True
+
+
+@dataclass
+class StudyResult:
+    """The study's ``summary.json``, its folder, and the rows that ran and that raised."""
+
+    summary: dict
+    folder: object
+    rows: list
+    errors: list
 
 
 def default_tasks(runs: int, *, manoeuvre="relocate_2m", settings=SETTINGS, w_energy=0.5,
@@ -93,36 +132,24 @@ def controller_key(task: dict) -> str:
 def _controller(task: dict, params, constraints):
     """One compiled NMPC per worker process and controller key (:func:`controller_key`); the
     simulator resets it at the start of every run."""
-    from ..supervisor import SupervisorConfig
-    from ..supervisor.build import build_nmpc, build_supervised
-
     key = controller_key(task)
     if key not in _CACHE:
-        from ..control.tuning import normalised_tuning
         from ..simulation.manoeuvres import get_manoeuvre
+        from ..supervisor import SupervisorConfig
+        from ..supervisor.build import build_supervised_nmpc
 
         man = get_manoeuvre(task["manoeuvre"], task.get("manoeuvres_file"))
-        nmpc = build_nmpc(params, constraints, solver=task.get("solver", "embedded"),
-                          mode=task.get("mode", "rti"))  # fmt: skip
+        cfg = SupervisorConfig(
+            clock=task.get("clock", "cpu"),
+            integral_gain_per_s=float(task.get("integral_gain_per_s", 1.0)),
+        )
         # scales of the nominal manoeuvre's first OCP: the same for every draw of the study
-        w = float(task.get("w_energy", 0.0))
-        tuning = normalised_tuning(nmpc, params, man.reference(), man.x0(params), w, "energy")
-        nmpc.update_tuning(**tuning)
-        if task.get("supervisor", True):
-            ctrl = build_supervised(
-                params,
-                constraints,
-                nmpc,
-                config=SupervisorConfig(
-                    clock=task.get("clock", "cpu"),
-                    integral_gain_per_s=float(task.get("integral_gain_per_s", 1.0)),
-                ),
-            )
-        else:
-            from ..control.delay import DelayCompensated
-
-            ctrl = DelayCompensated(nmpc, params, None, (constraints.u_lower, constraints.u_upper))
-        _CACHE[key] = ctrl
+        _CACHE[key] = build_supervised_nmpc(
+            params, constraints, man.reference(), man.x0(params),
+            w_energy=float(task.get("w_energy", 0.0)), measure="energy",
+            solver=task.get("solver", "embedded"), mode=task.get("mode", "rti"),
+            supervised=task.get("supervisor", True), config=cfg,
+        )  # fmt: skip
     return _CACHE[key]
 
 
@@ -234,3 +261,95 @@ def summarise(rows: list[dict]) -> dict:
             "deadline_misses": int(sum(r["deadline_misses"] for r in rs)),
         }
     return out
+
+
+def check_request(req: StudyRequest) -> StudyRequest:
+    """``req`` with its settings as a tuple and its study id (given, or derived from what
+    defines the study), once its options are known to be valid."""
+    from ..simulation.manoeuvres import get_manoeuvre
+    from .executors import parse_executor
+    from .store import check_study_id
+
+    text = req.settings if isinstance(req.settings, str) else ",".join(req.settings)
+    settings = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not settings or any(v not in SETTINGS for v in settings):
+        raise InputError(f"--settings: expected a comma list of {', '.join(SETTINGS)}, got "
+                         f"{text!r}")  # fmt: skip
+    if not req.w_energy < 1:
+        raise InputError(f"--w-energy: expected a weight in [0, 1), got {req.w_energy:g}")
+    soc = req.initial_soc
+    if isinstance(soc, tuple) and soc[0] > soc[1]:
+        raise InputError(f"--initial-soc-range: expected LO <= HI, got {soc[0]:g} {soc[1]:g}")
+    parse_executor(req.executor)
+    get_manoeuvre(req.manoeuvre)
+    soc_values = soc if isinstance(soc, tuple) else (soc,)
+    study_id = check_study_id(
+        req.study_id
+        or f"robust-{req.manoeuvre}-{'sup' if req.supervisor else 'nosup'}-w{req.w_energy:g}"
+        f"-i{req.integral_gain_per_s:g}-wind{req.wind_max_mps:g}-{req.clock}"
+        + (f"-soc{'-'.join(f'{v:g}' for v in soc_values)}" if soc is not None else "")
+        + f"-s{req.seed0}"
+    )
+    return dataclasses.replace(req, settings=settings, study_id=study_id)
+
+
+def run_study(req: StudyRequest, out_dir) -> StudyResult:
+    """Run (or resume) the study under ``out_dir/<study-id>/`` and write its
+    ``robustness_runs.csv`` (the rows that ran) and ``summary.json`` there."""
+    from ..io.atomic import staged_folder, write_csv, write_json
+    from .executors import run_tasks
+    from .store import ResultStore
+
+    req = check_request(req)
+    soc = req.initial_soc
+    extra = {"clock": req.clock, "integral_gain_per_s": req.integral_gain_per_s,
+             "wind_max_mps": req.wind_max_mps, "gust_max_mps": req.gust_max_mps,
+             "success_m": req.success_m}  # fmt: skip
+    if soc is not None:  # absent by default: the ids of earlier studies stay valid
+        extra["initial_soc"] = list(soc) if isinstance(soc, tuple) else soc
+    tasks = default_tasks(req.runs, manoeuvre=req.manoeuvre, settings=req.settings,
+                          w_energy=req.w_energy, supervisor=req.supervisor, seed0=req.seed0,
+                          **extra)  # fmt: skip
+    definition = {"manoeuvre": req.manoeuvre, "w_energy": req.w_energy,
+                  "supervisor": "sup" if req.supervisor else "nosup", **extra,
+                  "seed0": req.seed0}  # fmt: skip
+    store = ResultStore(out_dir, req.study_id, definition)
+    wall = time.perf_counter()
+    rows = run_tasks(run_case, tasks, executor=req.executor, workers=req.workers, store=store,
+                     progress=req.progress, desc="robustness")  # fmt: skip
+    wall = time.perf_counter() - wall
+    errors = [r for r in rows if "error" in r]
+    good = [r for r in rows if "error" not in r]
+    summary = study_summary(req, good, errors, wall)
+    with staged_folder(store.folder) as tmp:  # both files or neither; the store beside them stays
+        if good:
+            import pandas as pd
+
+            write_csv(tmp / "robustness_runs.csv", pd.DataFrame(good))
+        write_json(tmp / "summary.json", summary)
+    return StudyResult(summary, store.folder, good, errors)
+
+
+def study_summary(req: StudyRequest, good: list, errors: list, wall_s: float) -> dict:
+    """``summary.json``: the headline setting's (energy-aware when flown) rates and charge
+    quantiles, the cell-voltage minimum, per-setting summaries (:func:`summarise`), errors."""
+    per = summarise(good)
+    head = per.get("energy") or per[req.settings[0]] if per else {}
+    return {
+        "study_id": req.study_id,
+        "manoeuvre": req.manoeuvre,
+        "supervisor": req.supervisor,
+        "runs": head.get("runs", 0),
+        "headline_setting": "energy" if "energy" in per else req.settings[0],
+        "success_rate": head.get("success_rate"),
+        "fallback_rate": head.get("fallback_rate"),
+        "charge_mah_p50": head.get("charge_mah_p50"),
+        "charge_mah_p95": head.get("charge_mah_p95"),
+        "initial_soc": req.initial_soc,
+        "min_cell_voltage_v": min((r["min_cell_voltage_v"] for r in good), default=None),
+        "cutoff_crossings": sum(len(v["cutoff_crossings"]) for v in per.values()),
+        "settings": per,
+        "errors": [{"task_id": r["task_id"], "error": r["error"]} for r in errors],
+        "wall_s": wall_s,
+        "executor": req.executor,
+    }

@@ -1,6 +1,8 @@
-"""Builders of the two NMPC controllers the CLI and the studies fly: the embedded NMPC from the
-constraints file's tuning (:func:`build_nmpc`), and that NMPC supervised with the cascaded PID
-as fallback (:func:`build_supervised`, report 5.2).
+"""Builders of the NMPC controllers the CLI, the studies and the examples fly: the embedded NMPC
+from the constraints file's tuning (:func:`build_nmpc`), an NMPC supervised with the cascaded PID
+as fallback (:func:`build_supervised`, report 5.2), and the two together with the energy-aware
+tuning normalised on the manoeuvre (:func:`build_supervised_nmpc`, report 3 and 5.2): the one
+controller ``energympc run``, the robustness study and the examples fly.
 
 The controller modules are imported inside the builders so that listing the registry
 (:mod:`energympc.simulation.registry`) stays cheap.
@@ -8,6 +10,8 @@ The controller modules are imported inside the builders so that listing the regi
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from ..vehicle.parameters import Constraints, Params
@@ -72,7 +76,75 @@ def build_supervised(
 
     delay_s = params.input_delay_s if delay_s is None else delay_s
     fallback = CascadedPID(params, constraints, delay_s=delay_s, control_rate_hz=control_rate_hz)
-    cfg = config or SupervisorConfig()
-    cfg.control_period_s = 1.0 / control_rate_hz
-    cfg.delay_s = delay_s
+    # a copy: the caller's config may serve other controllers at other rates and delays
+    cfg = dataclasses.replace(config or SupervisorConfig(), control_period_s=1.0 / control_rate_hz,
+                              delay_s=delay_s)  # fmt: skip
     return Supervisor(primary, fallback, params, constraints, cfg, clock=clock)
+
+
+def build_supervised_nmpc(
+    params: Params,
+    constraints: Constraints,
+    reference,
+    x0,
+    *,
+    w_energy: float = 0.0,
+    measure: str = "energy",
+    track_scale: float | None = None,
+    energy_scale: float | None = None,
+    solver: str = "embedded",
+    mode: str = "rti",
+    nmpc_options: dict | None = None,
+    supervised: bool = True,
+    config: SupervisorConfig | None = None,
+    control_rate_hz: float = 50.0,
+    delay_s: float | None = None,
+    wrap: Callable | None = None,
+):
+    """The energy-aware NMPC, J = (1-w) J_track/s_t + w J_energy/s_e (report 3), with the scales
+    s_t, s_e of the first OCP of ``reference`` from ``x0`` (:func:`normalised_tuning`; given
+    ``track_scale`` / ``energy_scale`` replace them), supervised with the PID fallback (report
+    5.2) at ``control_rate_hz`` [Hz]. ``nmpc_options``: :func:`build_nmpc` overrides
+    (``energy_eps``, ``i_max_a``, ...). ``wrap``: applied to the tuned NMPC before it is
+    supervised (fault injection). ``supervised=False``: the NMPC alone, delay-compensated unless
+    ``config.delay_compensation`` is off. ``delay_s`` [s]: default the identified input delay.
+
+    Example::
+
+        man = get_manoeuvre("relocate_2m")
+        ctrl = build_supervised_nmpc(params, constraints, man.reference(), man.x0(params),
+                                     w_energy=0.3, config=SupervisorConfig(clock="cpu"))
+    """
+    from ..control.delay import DelayCompensated
+    from ..control.tuning import normalised_tuning
+    from . import SupervisorConfig
+
+    nmpc = build_nmpc(params, constraints, solver=solver, mode=mode, **(nmpc_options or {}))
+    try:
+        tuning = normalised_tuning(nmpc, params, reference, x0, w_energy, measure)
+    except KeyError:  # the first OCP returned no plan to take the scales from: it failed
+        raise _first_ocp_failed(constraints, nmpc_options) from None
+    if track_scale:
+        tuning["track_scale"] = track_scale
+    if energy_scale:
+        tuning["energy_scale"] = energy_scale
+    nmpc.update_tuning(**tuning)
+    primary = wrap(nmpc) if wrap is not None else nmpc
+    cfg = config or SupervisorConfig()
+    if supervised:
+        return build_supervised(params, constraints, primary, control_rate_hz=control_rate_hz,
+                                delay_s=delay_s, config=cfg)  # fmt: skip
+    if not cfg.delay_compensation:
+        return primary
+    return DelayCompensated(primary, params, delay_s, (constraints.u_lower, constraints.u_upper))
+
+
+def _first_ocp_failed(constraints: Constraints, nmpc_options: dict | None):
+    from ..errors import InputError
+
+    given = ", ".join(f"{k}={v:g}" for k, v in (nmpc_options or {}).items())
+    return InputError(
+        f"{constraints.source}: the NMPC's first OCP (tracking-only, converged: the energy "
+        f"tuning's scales) failed{' with ' + given if given else ''}: expected settings under "
+        "which it solves (keys 'nmpc' and 'bounds')"
+    )
