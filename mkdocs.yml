@@ -4,6 +4,7 @@ docs_dir: docs
 strict: true
 nav:
   - User guide: index.md
+  - Architecture: architecture.md
   - API reference: api.md
   - Supervisor and robustness: supervisor.md
 theme:

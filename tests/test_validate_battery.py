@@ -172,3 +172,19 @@ def test_failed_build_leaves_no_half_venv(tmp_path, monkeypatch):
     assert "\n" not in str(e.value)
     assert not pybamm_env.venv_path().exists()
     assert [p.name for p in tmp_path.iterdir() if "build" in p.name] == []
+
+
+def test_install_steps_show_progress_and_time_out(capsys):
+    """The first-use build says what it installs on stderr, one line a package (pip's "(from
+    ...)" chain cut), and a silent step is stopped at its time limit with one line."""
+    import sys
+
+    script = "print('Collecting pybamm (from x)\\nnoise\\nSuccessfully installed a-1 b-2')"
+    out = pybamm_env._run([sys.executable, "-c", script], 60.0, "pip", echo=pybamm_env._pip_step)
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["energympc: PyBaMM venv:   Collecting pybamm",
+                   "energympc: PyBaMM venv:   installed 2 packages"]  # fmt: skip
+    assert out.splitlines()[1] == "noise"  # the output itself is kept
+    with pytest.raises(pybamm_env.PyBaMMUnavailable, match="did not finish within 0.5 s") as e:
+        pybamm_env._run([sys.executable, "-c", "import time; time.sleep(60)"], 0.5, "sleeper")
+    assert "\n" not in str(e.value)

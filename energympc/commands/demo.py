@@ -34,14 +34,19 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from ..identification.current import fit_current, shipped_bench_csv
+    from ..identification.current import fit_current
+    from ..identification.current_samples import shipped_bench_csv
     from ..identification.paramfile import updated, write_params
-    from ..io.atomic import write_json
+    from ..io.atomic import final_paths, staged_folder, write_json
     from ..report.outputs import check_output_dir
     from ..simulation.manoeuvres import get_manoeuvre
+    from ..studies.comparisons import bound_comparison
     from ..studies.executors import parse_executor
-    from ..studies.pareto import StudySpec, bound_comparison, json_points, run_study, solver_name
+    from ..studies.point import solver_name
     from ..studies.report import write_outputs
+    from ..studies.spec import StudySpec
+    from ..studies.summary import json_points
+    from ..studies.sweep import run_study
     from ..vehicle.parameters import load_params
 
     t0 = time.perf_counter()
@@ -60,23 +65,25 @@ def run(args) -> int:
     fit = fit_current(bench, params=base)
     updates = {f"battery.{k}": v for k, v in fit.battery_section().items()}
     params = updated(base, updates, params_path)
-    write_params(params, params_path, f"energympc demo (fit of {bench.name})")
-    write_json(out / "fit_current.json", fit.as_dict())
+    write_params(params, params_path, f"energympc demo (fit of {bench.name})")  # the study's input
     # 2-3. the energy-aware NMPC on one manoeuvre, a small front
     df, summary = run_study(spec, executor=args.executor, workers=args.workers, out=out,
                             study_id=f"demo-{args.manoeuvre}-{args.points}",
                             progress=not args.no_progress)  # fmt: skip
     summary["solver"] = solver_name(spec)
     summary.update(bound_comparison(spec, df, params))
-    files = write_outputs(out, df, summary, summary["measure"])
-    files["timeseries_png"] = str(runs_figure(spec, summary, out))
-    files["params"] = str(params_path)
-    summary["files"] = files
-    summary["points"] = json_points(df)
-    summary["current_fit"] = {"source": str(bench), "polynomial_a": fit.a, "r2": fit.r2,
-                              "rmse_a": fit.rmse_a}  # fmt: skip
-    summary["wall_s"] = time.perf_counter() - t0
-    write_json(out / "summary.json", summary)
+    with staged_folder(out) as tmp:  # the outputs all or none (an interrupt, a failed plot)
+        write_json(tmp / "fit_current.json", fit.as_dict())
+        files = write_outputs(tmp, df, summary, summary["measure"])
+        files["timeseries_png"] = str(runs_figure(spec, summary, tmp))
+        files = final_paths(files, tmp, out)
+        files["params"] = str(params_path)
+        summary["files"] = files
+        summary["points"] = json_points(df)
+        summary["current_fit"] = {"source": str(bench), "polynomial_a": fit.a, "r2": fit.r2,
+                                  "rmse_a": fit.rmse_a}  # fmt: skip
+        summary["wall_s"] = time.perf_counter() - t0
+        write_json(tmp / "summary.json", summary)
     if args.json:
         print_json(summary)
         return 0
@@ -90,16 +97,27 @@ def run(args) -> int:
     unit = {"energy_wh": "Wh", "charge_mah": "mAh", "soc_used_pct": "%"}.get(key, key)
     for label, r in (("tracking-only", t), (f"knee (w={k['weight']:.2f})", k)):
         above = r.get(f"{key}_above_hover", float("nan"))
-        print(f"  {label}: {r[key]:.4g} {unit} ({above:.3g} above hover), "
+        print(f"  {label}: {r[key]:.4g} {unit} ({vs_hover(above, unit)}), "
               f"RMS {r['tracking_rms_m']:.3f} m")  # fmt: skip
     print(f"  saved at <=10% more tracking error: {summary['saving_pct_at_10pct_tracking']:.1f}% "
           f"of total, {_f(summary['saving_pct_above_hover_at_10pct_tracking'], '.0f')}% of the "
           "use above hover")  # fmt: skip
     b = summary["bound"] or {}
     if key in b:
-        print(f"  lower bound {b[key]:.4g} {unit} ({b[key + '_above_hover']:+.3g} above hover)")
+        d = b[key + "_above_hover"]
+        # below hover is no sign slip: the relaxation lets drag and a final sink carry some of the
+        # weight, which a real flight can also do (energympc.studies.bound, hover_floor)
+        why = "; drag and a final sink may carry some weight" if d < 0 else ""
+        print(f"  lower bound {b[key]:.4g} {unit}, no controller uses less "
+              f"({vs_hover(d, unit)}{why})")  # fmt: skip
     print(f"outputs in {out}/", file=sys.stderr)
     return 0
+
+
+def vs_hover(diff: float, unit: str) -> str:
+    """``E - E_hover`` in words: "0.027 Wh above hover" or "0.0031 Wh below hover" (hover: the
+    energy of hovering for the manoeuvre's duration)."""
+    return f"{abs(diff):.3g} {unit} {'below' if diff < 0 else 'above'} hovering as long"
 
 
 def runs_figure(spec, summary: dict, out: Path) -> Path:
@@ -111,7 +129,8 @@ def runs_figure(spec, summary: dict, out: Path) -> Path:
     import numpy as np
 
     from ..io.atomic import save_figure
-    from ..studies.pareto import _base_task, simulate_point
+    from ..studies.point import base_task as _base_task
+    from ..studies.point import simulate_point
 
     sc = summary["scales"]
     runs = {"tracking only": summary["tracking_only"], "knee": summary["knee"]}

@@ -17,6 +17,8 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 from ..errors import InputError
@@ -58,20 +60,56 @@ def _ready(venv: Path, requirement: str) -> bool:
     return info.get("requirement") == requirement and _python_of(venv).exists()
 
 
-def _run(cmd, timeout_s, what):
+def _progress(line: str) -> None:
+    """One line of first-use progress on stderr (stdout stays the command's answer)."""
+    print(f"energympc: PyBaMM venv: {line}", file=sys.stderr, flush=True)
+
+
+def _run(cmd, timeout_s, what, *, echo=None):
+    """Run ``cmd``; what ``echo`` makes of an output line (text, or None to skip) is progress.
+    Raises :class:`PyBaMMUnavailable` with the last output line on failure or timeout."""
     try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        raise PyBaMMUnavailable(
-            f"PyBaMM venv: {what} did not finish within {timeout_s:g} s"
-        ) from None
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+        )
     except OSError as e:
         raise PyBaMMUnavailable(f"PyBaMM venv: {what} could not start ({e})") from None
-    if r.returncode != 0:
-        lines = [ln for ln in (r.stderr or r.stdout).strip().splitlines() if ln.strip()]
-        last = lines[-1] if lines else f"exit status {r.returncode}"
+    # a reader blocked on a silent child cannot watch the clock: a timer kills the child instead
+    timed_out = threading.Event()
+    timer = threading.Timer(timeout_s, lambda: (timed_out.set(), proc.kill()))
+    timer.start()
+    lines = []
+    try:
+        for raw in proc.stdout:
+            line = raw.rstrip()
+            if line.strip():
+                lines.append(line)
+                shown = echo(line) if echo is not None else None
+                if shown:
+                    _progress(f"  {shown}")
+        proc.wait()
+    finally:
+        timer.cancel()
+        if proc.poll() is None:  # interrupted (Ctrl-C): no orphan pip left running
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+    if timed_out.is_set():
+        raise PyBaMMUnavailable(f"PyBaMM venv: {what} did not finish within {timeout_s:g} s")
+    if proc.returncode != 0:
+        last = lines[-1].strip() if lines else f"exit status {proc.returncode}"
         raise PyBaMMUnavailable(f"PyBaMM venv: {what} failed: {last}")
-    return r.stdout
+    return "\n".join(lines)
+
+
+def _pip_step(line: str) -> str | None:
+    """pip's lines that name what is fetched (one per package, without its "(from ...)" chain),
+    shortened lines for the install itself; None for the others."""
+    if line.startswith("Collecting "):
+        return line.split(" (from ", 1)[0].strip()
+    if line.startswith("Successfully installed"):
+        return f"installed {len(line.split()) - 2} packages"
+    return "installing the collected packages" if line.startswith("Installing collected") else None
 
 
 def ensure_venv(
@@ -102,17 +140,29 @@ def ensure_venv(
         for stale in venv.parent.glob(f".{venv.name}.build-*"):
             shutil.rmtree(stale, ignore_errors=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{venv.name}.build-", dir=venv.parent))
+        t0 = time.perf_counter()
+        _progress(f"first use: building {venv} (once; a few minutes: PyBaMM and its solvers)")
         try:
+            _progress(f"[1/3] python -m venv ({_base_python()})")
             _run([_base_python(), "-m", "venv", str(tmp)], 120.0, "python -m venv")
             py = _python_of(tmp)
+            _progress(f"[2/3] pip install {requirement} (it pins its own casadi)")
             _run(
-                [str(py), "-m", "pip", "install", "--no-input", "--quiet", requirement],
+                [str(py), "-m", "pip", "install", "--no-input", "--progress-bar=off", requirement],
                 timeout_s,
                 f"pip install {requirement}",
+                echo=_pip_step,
             )
-            version = _run(
-                [str(py), "-c", "import pybamm; print(pybamm.__version__)"], 300.0, "import pybamm"
-            ).strip()
+            _progress("[3/3] import pybamm")
+            version = (
+                _run(
+                    [str(py), "-c", "import pybamm; print(pybamm.__version__)"],
+                    300.0,
+                    "import pybamm",
+                )
+                .strip()
+                .splitlines()[-1]
+            )
             (tmp / _MARKER).write_text(
                 json.dumps({"requirement": requirement, "pybamm_version": version}) + "\n"
             )
@@ -122,6 +172,7 @@ def ensure_venv(
             if venv.exists():  # an incomplete or outdated one (no marker): replace it
                 shutil.rmtree(venv)
             os.replace(tmp, venv)
+            _progress(f"ready: PyBaMM {version} in {time.perf_counter() - t0:.0f} s")
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     return _python_of(venv), True
