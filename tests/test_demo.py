@@ -43,7 +43,7 @@ def test_demo_bad_bench_file_is_one_line_exit_2_and_writes_nothing(tmp_path, cap
 def test_use_against_hover_reads_in_words():
     """The bound may sit below hover (studies/bound.py: drag and a final sink carry weight): the
     demo says "below", not "-0.003 above"."""
-    from energympc.commands.demo import vs_hover
+    from energympc.studies.demo import vs_hover
 
     assert vs_hover(-0.00309, "Wh") == "0.00309 Wh below hovering as long"
     assert vs_hover(0.0267, "Wh") == "0.0267 Wh above hovering as long"
