@@ -116,13 +116,13 @@ def build_supervised_nmpc(
                                      w_energy=0.3, config=SupervisorConfig(clock="cpu"))
     """
     from ..control.delay import DelayCompensated
-    from ..control.tuning import normalised_tuning
+    from ..control.tuning import FirstOCPFailed, normalised_tuning
     from . import SupervisorConfig
 
     nmpc = build_nmpc(params, constraints, solver=solver, mode=mode, **(nmpc_options or {}))
     try:
         tuning = normalised_tuning(nmpc, params, reference, x0, w_energy, measure)
-    except KeyError:  # the first OCP returned no plan to take the scales from: it failed
+    except FirstOCPFailed:  # no plan to take the scales from
         raise _first_ocp_failed(constraints, nmpc_options) from None
     if track_scale:
         tuning["track_scale"] = track_scale
