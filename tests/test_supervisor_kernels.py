@@ -1,5 +1,5 @@
-"""The supervisor's compiled period (supervisor.kernels, energympc.solvers.fastcall): the ctypes path,
-the CasADi-Function path and the general per-part path of the checks give the same numbers, on
+"""The supervisor's compiled period (supervisor.kernels, energympc.solvers.fastcall): the ctypes
+path, the CasADi-Function path and the general per-part path of the checks give the same numbers, on
 random (seeded) states, plans and command histories; without a compiler it still works."""
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The battery and propulsion entries of the model's parameter vector.
 
-The rigid-body model (:mod:`energympc.vehicle.model`) appends :data:`PARAM_NAMES` to its own names, so a
-perturbed pack, another OCV curve or a bench fit is a runtime number, never a rebuild.
+The rigid-body model (:mod:`energympc.vehicle.model`) appends :data:`PARAM_NAMES` to its own
+names, so a perturbed pack, another OCV curve or a bench fit is a runtime number, never a rebuild.
 :func:`symbols` turns the vector (symbolic or numeric) back into the named pieces the equations of
 :mod:`energympc.battery.thevenin` and :mod:`energympc.battery.propulsion` read.
 """

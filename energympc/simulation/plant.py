@@ -1,5 +1,5 @@
-"""The simulated plant (report 4): the one model of :mod:`energympc.vehicle.model` stepped with RK4 on
-the plant's (possibly perturbed) parameters in a given wind, with ground contact at z = 0 (NED).
+"""The simulated plant (report 4): the one model of :mod:`energympc.vehicle.model` stepped with RK4
+on the plant's (possibly perturbed) parameters in a given wind, with ground contact at z = 0 (NED).
 
 :class:`Plant` advances the state over sub-intervals of constant input and integrates the pack's
 electrical energy ``E = sum V I h`` (left point: the pack moves little in one 5 ms plant step)

@@ -8,9 +8,9 @@ that exist already, a call costs a few microseconds plus the arithmetic. The gen
     int NAME(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem)
 
 with the work sizes from ``NAME_work``. The library is built by
-:func:`energympc.solvers.codegen.compile_shared` (cached by a hash of the source, never committed). When
-no compiler is available (or ``ENERGYMPC_NO_CODEGEN=1``) the CasADi function itself is called on
-the same buffers: same results, slower.
+:func:`energympc.solvers.codegen.compile_shared` (cached by a hash of the source, never
+committed). When no compiler is available (or ``ENERGYMPC_NO_CODEGEN=1``) the CasADi function
+itself is called on the same buffers: same results, slower.
 
 Example::
 

@@ -9,8 +9,8 @@ reason, for how long, and how to reactivate it". Every control period the superv
    hold-and-land once the predicted SOC would cross the battery reserve, or the predicted loaded
    cell voltage the cut-off ``v_min_cell_v``: the model's voltage at every node of the NMPC's plan
    and at the present measurement under the last command; the note names the limit),
-3. solves the NMPC from the delay-compensated state (:mod:`energympc.control.delay`), measures the solve
-   (wall time + any injected latency) against the deadline, and checks status, finiteness,
+3. solves the NMPC from the delay-compensated state (:mod:`energympc.control.delay`), measures
+   the solve (wall time + any injected latency) against the deadline, and checks status, finiteness,
    input bounds and the plan (finite, above ground),
 4. on any fault switches *in the same period* to the PID (bumpless: ``handover(u_prev, x)`` on the
    PID plus a short blend from the last command sent); the late or bad NMPC command is never

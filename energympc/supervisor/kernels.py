@@ -3,8 +3,8 @@ for <= 0.1 ms of the supervisor's own work a step; see ``energympc bench``).
 
 A Python call of a CasADi function costs ~50 us; the supervisor made some ten a period. Here
 the same equations (the model's ``step`` and ``voltage``, the landing prediction of
-:mod:`.checks`, the attitude measures of :mod:`energympc.vehicle.quaternion` term for term) are merged
-into two functions, each called once a period
+:mod:`.checks`, the attitude measures of :mod:`energympc.vehicle.quaternion` term for term) are
+merged into two functions, each called once a period
 through :class:`energympc.solvers.fastcall.FastFunction` (ctypes on preallocated buffers):
 
 - before the primary's step, :func:`pre_function`: the delay-compensated state x_hat(t + d)
@@ -19,12 +19,12 @@ through :class:`energympc.solvers.fastcall.FastFunction` (ctypes on preallocated
 Two calls, not one: the plan is the primary's answer to x_hat. The delay prediction reads the
 last commands from a ring the input history keeps in the call's own buffers
 (:class:`energympc.control.delay.Ring`) and makes its sub-steps itself
-(:func:`energympc.control.delay.ring_substeps`, padded with dt = 0): nothing is copied per period but
-the measurement and three times. A ring that does not reach back to t, an interval that needs
+(:func:`energympc.control.delay.ring_substeps`, padded with dt = 0): nothing is copied per period
+but the measurement and three times. A ring that does not reach back to t, an interval that needs
 more sub-steps, a plan of another shape or a non-finite estimate take the general path of the
 checks (same numbers, slower). The config's numbers are read when the calls are built.
-Compiled without FMA contraction (:data:`energympc.solvers.fastcall.FLAGS`), the calls give the CasADi
-virtual machine's numbers bit for bit: the supervised flights (benchmark case, low SOC
+Compiled without FMA contraction (:data:`energympc.solvers.fastcall.FLAGS`), the calls give the
+CasADi virtual machine's numbers bit for bit: the supervised flights (benchmark case, low SOC
 landings, injected faults) are the same as with the per-part CasADi calls.
 """
 
@@ -61,7 +61,8 @@ RING = 4
 
 
 def _unit_quaternion(x):
-    """x with its quaternion normalised (as :meth:`energympc.control.delay.DelayCompensator.propagate`)."""
+    """x with its quaternion normalised (as
+    :meth:`energympc.control.delay.DelayCompensator.propagate`)."""
     q = x[IQ]
     return ca.vertcat(x[: IQ.start], q / ca.norm_2(q), x[IQ.stop :])
 
@@ -97,8 +98,8 @@ def pre_function(ring: int = RING, per_piece: int = 3, segments: int = PRE_SEGME
     - x_hat: the state at times[1] = t + d from x_meas at times[0] = t under the commands of
       the history's ring (ring_t, ring_u: :meth:`energympc.control.delay.InputHistory.track`), in
       the sub-steps of :func:`energympc.control.delay.ring_substeps` of at most h (its quaternion
-      normalised by the caller, with numpy as :meth:`energympc.control.delay.DelayCompensator.propagate`:
-      the same bits);
+      normalised by the caller, with numpy as
+      :meth:`energympc.control.delay.DelayCompensator.propagate`: the same bits);
     - x_next: the state of that prediction at times[2] (the next period's measurement time;
       not normalised);
     - jump: :func:`jump_distances` of x_meas from x_pred;
