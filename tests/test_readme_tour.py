@@ -29,7 +29,7 @@ from energympc.cli import build_parser, main
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 #: what a clone ships that the tour reads
-SHIPPED = ("identification", "studies", "examples", "tests/data")
+SHIPPED = ("identification", "studies", "examples", "benchmarks", "tests/data")
 
 
 def _tour_text(text: str) -> str:

@@ -164,8 +164,8 @@ class AcadosPeer:
 
     def __init__(self, cfg, *, python: Path | None = None, compile_flags: str | None = None):
         self.cfg = cfg
+        script = find_script()  # before the environment: a missing script is one line, at once
         py = python or ensure_venv()
-        script = find_script()
         root = peers_dir()
         root.mkdir(parents=True, exist_ok=True)
         self._pkg = tempfile.mkdtemp(prefix="energympc-peer-path-")
