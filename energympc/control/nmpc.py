@@ -381,7 +381,10 @@ class NMPCController:
         preemption a shared machine adds), iterations, cost (the SQP's cost at its last
         linearisation point; for IPOPT the optimum), predicted_x/u/t, and for the embedded
         solver prep_ms / feedback_ms (the two RTI phases) and qp_iterations."""
-        if self.cfg.scales_pending and not self._take_scales(t, x, reference):
+        cfg = self.cfg  # two lookups, not the scales_pending tuple: this is the hot path
+        if (cfg.track_scale is None or cfg.energy_scale is None) and not self._take_scales(
+            t, x, reference
+        ):
             self._cpu0 = time.process_time()
             info = {"mode": self.mode, "solver": self.solver_name, "ocp_nx": self.ocp.nx}
             return self._fail(t, time.perf_counter(), "scales_failed", info)
