@@ -115,7 +115,10 @@ def test_run_cli_shows_the_limit_on_the_end_of_life_pack(tmp_path):
     assert d["min_cell_voltage_v"] >= 3.3
     assert d["final_position_error_m"] <= 0.1
     assert not any("low_voltage" in str(e) for e in d["reference_events"])
-    assert d["throttle_capped_steps"] > 0 and d["battery_slack_v_max"] == 0.0
+    # the limits are rows on the predicted states, not a throttle cap: every plan flown
+    # predicts a loaded cell voltage >= the limit minus the slack it reported
+    assert d["throttle_capped_steps"] == 0 and d["plan_v_cell_shortfall_v"] <= 1e-9
+    assert d["plan_v_cell_min_v"] + d["battery_slack_v_max"] >= d["nmpc_v_min_cell_v"] - 1e-9
     # without the limit (the NMPC alone: the supervisor's own hold-and-land would step in)
     off = _run_cli(tmp_path, "--no-battery-limits", "--no-supervisor")
     assert off["nmpc_v_min_cell_v"] is None  # -inf: no limit

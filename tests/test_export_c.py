@@ -37,21 +37,26 @@ def x86_csv(project):
 
 def test_project_files_and_header(project):
     names = {p.name for p in project.iterdir()}
-    for f in ("energympc_nmpc.h", "energympc_dims.h", "ems_model.c", "riccati.c", "rti.c",
-              "closed_loop.c", "example_closed_loop.c", "Makefile"):  # fmt: skip
+    for f in ("energympc_nmpc.h", "energympc_dims.h", "ems_model.c", "riccati.c", "qp.c",
+              "rti.c", "ems_platform.c", "closed_loop.c", "example_closed_loop.c",
+              "Makefile"):  # fmt: skip
         assert f in names
     h = (project / "energympc_nmpc.h").read_text()
     tokens = ("EMS_OK", "EMS_MAX_ITER", "EMS_INFEASIBLE", "EMS_NONFINITE", "EMS_FACTORIZATION",
-              "ems_prepare", "ems_feedback", "ems_set_reference")  # fmt: skip
+              "EMS_QP_MAX_ITER", "EMS_LINE_SEARCH", "ems_prepare", "ems_feedback",
+              "ems_set_reference", "ems_set_clock", "ems_set_battery_limits")  # fmt: skip
     for token in tokens:
         assert token in h
     # the QP is reached only through its internal interface
     rti = (project / "rti.c").read_text()
     assert "emsqp_solve" in rti and "factorize(" not in rti
-    # no allocation after init: the only allocation is ems_create's one block
-    for f in ("rti.c", "riccati.c", "closed_loop.c"):
+    # no allocation after init: the only allocations are ems_create's and emsqp_create's one
+    # block; the core (riccati.c, qp.c, rti.c) makes no system call (time: the hook)
+    for f, n in (("rti.c", 1), ("qp.c", 1), ("riccati.c", 0), ("closed_loop.c", 0)):
+        assert (project / f).read_text().count("alloc(") == n, f
+    for f in ("rti.c", "qp.c", "riccati.c"):
         src = (project / f).read_text()
-        assert src.count("alloc(") == (1 if f != "closed_loop.c" else 0), f
+        assert "clock_gettime" not in src and "<time.h>" not in src and "stdio" not in src, f
 
 
 def test_example_flies_case_and_matches_python_loop(x86_csv):

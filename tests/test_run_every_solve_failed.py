@@ -82,8 +82,9 @@ def test_run_whose_every_solve_fails_by_injection_flies_the_fallback(tmp_path, c
     assert summary["fallback_time_s"] > 0.15 and (out / "metrics.json").exists()
 
 
-def test_run_whose_first_ocp_fails_exits_2(tmp_path, capsys):
-    # a horizon energy cap of 1 mWh: the tuning's first OCP cannot keep the vehicle airborne
+def test_run_that_cannot_fly_its_energy_cap_exits_2(tmp_path, capsys):
+    # a horizon energy cap of 1 mWh: the QP meets it with its soft row (it once failed here, and
+    # the cold start flew that failure), but no plan under it stays in the flight envelope
     argv = ["run", "--manoeuvre", "hover", "--duration", "0.2", "--eps", "0.001", "--no-report"]
     err = _one_line_exit_2(capsys, argv, tmp_path / "out")
-    assert "first OCP" in err and "energy_eps=0.001" in err
+    assert "every solve" in err and "plan_out_of_envelope" in err and "'nmpc'" in err

@@ -130,18 +130,19 @@ def test_bench_battery_states_json_has_the_side_by_side_keys(capsys):
     assert r["rti_14_state_median_ms"] == b["median_ms"]
 
 
-def test_battery_limits_of_the_14_state_controller_use_the_measured_rc_voltages(case):
-    """The throttle bound at the present state is computed on the whole measurement: a reduced
-    OCP drops the RC voltages from its state, not from the limit check."""
+def test_the_battery_rows_of_the_full_state_see_the_rc_sag_that_the_14_state_does_not(case):
+    """The QP's voltage rows use the OCP's own model: the 16-state plan predicts the measured RC
+    voltages' sag (a lower loaded cell voltage at the same hover state), the 14-state plan the
+    pack without them (its model holds V_RC at 0); both hold their rows."""
     _, ref, cfg, params = case
     x = M.hover_state(params, 40.0, (0.0, 0.0, -1.0))  # RC voltages of steady hover
     assert x[M.IRC].min() > 0
-    caps = {}
+    v = {}
     for n in (M.MAX_RC, 0):
         ctrl = NMPCController(cfg.replace(battery_rc_states=n, v_min_cell_v=3.5), params=params)
-        caps[n] = ctrl.step(0.0, x, ref)[1]["throttle_cap"]  # first step: no plan yet
-    assert caps[0] == pytest.approx(caps[M.MAX_RC], rel=1e-12)
-    x_no_rc = x.copy()
-    x_no_rc[M.IRC] = 0.0  # without the RC drop the pack looks stronger: a higher bound
-    ctrl = NMPCController(cfg.replace(battery_rc_states=0, v_min_cell_v=3.5), params=params)
-    assert ctrl.step(0.0, x_no_rc, ref)[1]["throttle_cap"] > caps[0] + 1e-6
+        _, info = ctrl.step(0.0, x, ref)
+        assert info["ok"] and "throttle_cap" not in info  # rows, not a throttle bound
+        v[n] = info["v_cell_plan_min"]
+        assert v[n] + info["battery_slack_v"] >= 3.5 - 1e-9
+    sag = float(np.sum(x[M.IRC])) / float(params.battery["cells"])
+    assert v[M.MAX_RC] < v[0] - 0.5 * sag

@@ -26,7 +26,7 @@ def rti():
     return ctrl
 
 
-@pytest.mark.parametrize("nodes", [0.0, 0.25, 1.0, 2.7, 13.5, 24.9, 40.0])
+@pytest.mark.parametrize("nodes", [0.0, 0.25, 1.0, 2.7, 13.5, 24.9])
 def test_python_shift_is_the_c_shift(rti, nodes):
     S, o, h = rti.solver, rti.ocp, rti.cfg.h
     plan, t_plan = S.plan.copy(), S.info.t_plan
@@ -40,18 +40,52 @@ def test_python_shift_is_the_c_shift(rti, nodes):
         assert np.max(np.abs(ours - plan)) > 1e-6
 
 
+def test_a_plan_older_than_the_age_limit_is_never_shifted_nor_flown(rti):
+    """Past cfg.plan_age_limit_s (the horizon by default) the preparation is a cold start: the
+    guess is the measured state held (the old shift clamped every node to the plan's last)."""
+    S, o, h = rti.solver, rti.ocp, rti.cfg.h
+    t_plan = S.info.t_plan
+    t = t_plan + rti.cfg.plan_age_limit_s + h
+    assert S.lib.ems_prepare(S.mem, t) == 0
+    X, _ = o.unpack(S.iterate.copy())
+    assert S.info.cold_start == 1 and np.all(X == X[0])
+
+
 def test_active_set_moves_by_whole_nodes_half_to_even():
     N, h = 5, 0.25  # binary fractions: the half nodes are exact
     act0 = np.arange(N * M.NU, dtype=np.int32)
-    lam0 = np.arange(1.0, N + 3)  # N ground multipliers, then energy and reserve
+    lam0 = np.arange(1.0, N + 3)
+
+    def shift_duals(lam, s):  # stands for the C's: called with the whole-node shift
+        calls.append(s)
+
     for elapsed, s in ((0.1, 0), (0.125, 0), (0.375, 2), (0.625, 2), (0.25, 1), (10.0, N)):
-        act, lam = act0.copy(), lam0.copy()
-        shift_active(act, lam, 0.0, elapsed, h)
+        act, lam, calls = act0.copy(), lam0.copy(), []
+        shift_active(act, lam, 0.0, elapsed, h, shift_duals)
         a, a0 = act.reshape(N, M.NU), act0.reshape(N, M.NU)
         if s == 0:
-            assert np.array_equal(act, act0) and np.array_equal(lam, lam0)
+            assert np.array_equal(act, act0) and not calls
             continue
-        assert np.array_equal(a[: N - s], a0[s:]) and np.array_equal(lam[: N - s], lam0[s:N])
+        assert np.array_equal(a[: N - s], a0[s:]) and calls == [s]
         tail = a0[-1] if s < N else np.zeros(M.NU)
-        assert np.all(a[N - s :] == tail) and np.all(lam[N - s : N] == 0.0)
-        assert np.array_equal(lam[N:], lam0[N:])  # energy and reserve multipliers kept
+        assert np.all(a[N - s :] == tail)
+
+
+def test_the_row_multipliers_shift_by_nodes_in_c(rti):
+    """emsqp_shift_duals (riccati.c's emsr_shift_duals): node-wise rows take those s nodes
+    later, the last s nodes start at zero, the coupling rows are kept."""
+    from energympc.solvers.embedded import CompiledSQP
+
+    o = rti.ocp
+    L = CompiledSQP(o)
+    n, N, nx = L.lam.size, o.N, o.nx
+    lam = np.arange(1.0, n + 1)
+    L.shift_duals(lam, 2)
+    bounds = lam[: 2 * N * nx].reshape(N, 2 * nx)  # state bounds of nodes 1..N
+    ref = np.arange(1.0, n + 1)[: 2 * N * nx].reshape(N, 2 * nx)
+    assert np.array_equal(bounds[:-2], ref[2:]) and np.all(bounds[-2:] == 0)
+    rows = lam[2 * N * nx : 2 * N * nx + 2 * (N + 1) * 3].reshape(N + 1, 6)
+    ref_rows = np.arange(1.0, n + 1)[2 * N * nx : 2 * N * nx + 2 * (N + 1) * 3].reshape(N + 1, 6)
+    assert np.array_equal(rows[:-2], ref_rows[2:]) and np.all(rows[-2:] == 0)
+    c0 = 2 * N * nx + 2 * (N + 1) * 3
+    assert np.array_equal(lam[c0 : c0 + 2], np.arange(1.0, n + 1)[c0 : c0 + 2])

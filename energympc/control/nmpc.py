@@ -15,10 +15,12 @@ The embedded RTI (``solver="embedded", mode="rti"``) is the C loop of
 ``energympc/solvers/rti.c`` (what ``energympc export-c`` ships): shift, warm start, cold start,
 fallback input and statuses are all in C; per step Python packs the measured state and the
 reference over the horizon and makes one call. ``info["solver_status"]`` is the C status as it
-came (ok, max_iter, infeasible, nonfinite, factorization, bad_input). The controller's policy:
-a cold start (first step, or after ``reset``) that stops at its iteration limit
-(``rti_init_iterations``) is flown all the same: ``info["status"] = "ok"`` with
-``solver_status = "max_iter"`` and ``info["note"]`` saying so; every other status is a failure.
+came (ok, max_iter, infeasible, nonfinite, factorization, bad_input, qp_max_iter,
+line_search). Whether to fly is the C's policy, read from its ``fly`` flag (``rti.c``
+``flyable``): a converged step, or a cold start (first step, or after ``reset``) that stopped at
+its SQP iteration limit (``rti_init_iterations``) with every QP converged and every line search
+accepted: ``info["status"] = "ok"`` with ``solver_status = "max_iter"`` and ``info["note"]``
+saying so. A plan older than ``cfg.max_plan_age_s`` is never flown.
 The converged mode keeps its globalisation (line search, exact-Hessian switch) in Python around
 the same compiled QP. ``update_tuning(...)`` changes any runtime field of the config (weights,
 bounds, horizon length, energy options) without rebuilding; structural fields (nodes, substeps,
@@ -32,15 +34,14 @@ plan is padded with RC voltages of 0, which is exactly what the reduced model is
 model with V_RC held at 0), so the supervisor's voltage checks on it evaluate the OCP's own
 model. ``info["ocp_nx"]`` says which state count planned.
 
-Battery limits (``cfg.v_min_cell_v``, ``cfg.i_max_a``; issue 10). Both bound the pack current,
-and at a given pack state the current grows with the throttle alone, so they are one throttle
-bound: every step the controller computes the largest throttle that keeps the loaded cell voltage
-and the current within them (:func:`energympc.battery.propulsion.throttle_cap`, exact) at the
-present state and at every node of the last plan, and solves with ``u_upper[2]`` lowered to the
-smallest. The input applied meets both at the state it is applied in. When not even the lowest
-throttle can (a pack below its cut-off at idle), the bound stays at ``u_lower[2]`` and the
-shortfall is reported: ``info["battery_slack_v"]`` (cell voltage below the limit, [V]) and
-``info["battery_slack_a"]`` (current above it, [A]); ``info["throttle_cap"]`` is the bound used.
+Battery limits (``cfg.v_min_cell_v``, ``cfg.i_max_a``; issue 18). The embedded solver imposes
+them on the predicted states: rows of its QP at every node, the model's loaded cell voltage
+>= v_min and pack current <= i_max, linearised at the iterate (``qp.c``), soft with an L1 and an
+L2 weight (``cfg.battery_l1``, ``cfg.battery_l2``). ``info["battery_slack_v"]`` [V] and
+``info["battery_slack_a"]`` [A] are the largest slacks of the QP that planned,
+``info["v_cell_plan_min"]`` the plan's lowest linearised cell voltage. IPOPT's NLP has no
+battery rows: with IPOPT the limits are a throttle bound (the largest throttle that keeps both
+at the present state and at every node of the last plan, exact, ``info["throttle_cap"]``).
 """
 
 from __future__ import annotations
@@ -167,7 +168,8 @@ class NMPCController:
         control step when the config sets battery limits: built inside a step, it would make
         that step late."""
         cfg = self.cfg
-        if math.isfinite(cfg.v_min_cell_v) or math.isfinite(cfg.i_max_a):
+        if self.solver_kind == "ipopt" and (math.isfinite(cfg.v_min_cell_v) or
+                                            math.isfinite(cfg.i_max_a)):  # fmt: skip
             n_rc, n = self.ocp.nx - M.NX_BASE, self.ocp.N + 1
             _throttle_cap_map(n_rc, n + 1)  # the present state and the plan's nodes
             if n_rc != M.MAX_RC:  # a reduced OCP: the plan and the plant's state apart
@@ -201,8 +203,12 @@ class NMPCController:
             self.solver.reset()
         self._py_plan = None  # (t, w) of the last successful solve
         self._act = np.zeros(self.ocp.N * M.NU, dtype=np.int32)
-        self._lam = np.zeros(self.ocp.N + 2)
-        self._bounds_set = None  # input bounds last pushed into the C loop (battery limits)
+        if self.solver_kind == "embedded" and not self._c_rti:
+            from ..solvers.embedded import n_candidates
+
+            self._lam = np.zeros(n_candidates(self.ocp))  # the QP's row multipliers
+        else:
+            self._lam = np.zeros(0)
         if self._auto:  # a new run: its first OCP gives the scales again
             self.cfg = self.cfg.replace(**dict.fromkeys(self._auto))
 
@@ -225,7 +231,6 @@ class NMPCController:
             self.solver.configure(self.cfg, self.pv, self._hover_u(), cold_iterations=n_cold,
                                   tol=self.tol)  # fmt: skip
             self._dirty = False
-            self._bounds_set = None  # configure set the config's input bounds
 
     def _push_config(self) -> None:
         """The C loop takes the tuning when it is set, so that a value its setters refuse is an
@@ -270,10 +275,12 @@ class NMPCController:
         return np.clip(M.hover_trim(self.pv), self.cfg.u_lower, self.cfg.u_upper)
 
     def battery_bounds(self, x: np.ndarray):
-        """(lo, hi, cap) of the inputs under the battery limits (module docstring), or None when
-        the config sets none. ``x``: the measured state."""
+        """(lo, hi, cap) of the inputs under the battery limits with IPOPT (module docstring), or
+        None when the config sets none or the embedded QP carries them as rows. ``x``: the
+        measured state."""
         cfg = self.cfg
-        if not (math.isfinite(cfg.v_min_cell_v) or math.isfinite(cfg.i_max_a)):
+        if self.solver_kind != "ipopt" or not (math.isfinite(cfg.v_min_cell_v) or
+                                               math.isfinite(cfg.i_max_a)):  # fmt: skip
             return None
         vmin = cfg.v_min_cell_v if math.isfinite(cfg.v_min_cell_v) else -1e3
         imax = cfg.i_max_a if math.isfinite(cfg.i_max_a) else 1e9
@@ -360,7 +367,8 @@ class NMPCController:
 
     def _shift_active(self, t: float):
         if self._plan is not None:
-            shift_active(self._act, self._lam, self._plan[0], t, self.cfg.h)
+            shift_active(self._act, self._lam, self._plan[0], t, self.cfg.h,
+                         self.solver.lib.shift_duals)  # fmt: skip
 
     def plan_cost_terms(self, info: dict, reference: Reference) -> tuple[float, float]:
         """(J_track, J_energy) of the plan a step returned (``info``), under the current tuning:
@@ -417,7 +425,8 @@ class NMPCController:
                 info["traceback"] = exception_record(e)
                 return self._fail(t, t0, f"exception:{e.__class__.__name__}", info)
             info.update(prep_ms=r["prep_ms"], feedback_ms=r["feedback_ms"],
-                        qp_iterations=r["qp_iterations"])  # fmt: skip
+                        qp_iterations=r["qp_iterations"], battery_slack_v=r["slack_v"],
+                        battery_slack_a=r["slack_i"])  # fmt: skip
             if r["ok"]:
                 self._act, self._lam = r["act"], r["lam"]
         else:
@@ -450,13 +459,6 @@ class NMPCController:
         S = self.solver
         try:
             self.sync_c()
-            limited = self.battery_bounds(x_meas) if np.all(np.isfinite(x_meas)) else None
-            if limited is not None:
-                info["throttle_cap"] = limited[2]
-                self._push_bounds(limited[0], limited[1])
-            elif self._bounds_set is not None:  # limits switched off: back to the config's
-                self._push_bounds(np.array(self.cfg.u_lower), np.array(self.cfg.u_upper))
-                self._bounds_set = None
             code = S.step(t, x, reference.states(t + self.ocp.ref_times(self.cfg.h)))
         except FLIGHT_ERRORS as e:  # as in the Python path: recorded, never flown
             from ..errors import exception_record
@@ -465,14 +467,19 @@ class NMPCController:
             return self._fail(t, t0, f"exception:{e.__class__.__name__}", info)
         ci = S.info
         status = STATUS.get(code, f"status_{code}")
-        ok = code == 0 or (code == 1 and ci.cold_start == 1)
+        ok = bool(ci.fly)  # the policy is the C's (rti.c flyable)
         u = S.u0.copy()
         info.update(
             status="ok" if ok else status, ok=ok, solver_status=status,
             cold_start=bool(ci.cold_start), qp_status=STATUS.get(ci.qp_status, ci.qp_status),
-            iterations=ci.iterations, qp_iterations=ci.qp_iterations, cost=ci.cost,
-            prep_ms=ci.prep_ms, feedback_ms=ci.feedback_ms, c_ms=ci.prep_ms + ci.feedback_ms,
+            iterations=ci.iterations, qp_iterations=ci.qp_iterations,
+            qp_dual_iterations=ci.qp_dual_iterations, factorizations=ci.factorizations,
+            cost=ci.cost, prep_ms=ci.prep_ms, feedback_ms=ci.feedback_ms,
+            c_ms=ci.prep_ms + ci.feedback_ms, plan_age_s=ci.plan_age_s,
         )  # fmt: skip
+        if math.isfinite(self.cfg.v_min_cell_v) or math.isfinite(self.cfg.i_max_a):
+            info.update(battery_slack_v=ci.slack_v, battery_slack_a=ci.slack_i,
+                        v_cell_plan_min=ci.v_cell_plan)  # fmt: skip
         if ok:
             if code == 1:
                 info["note"] = (
@@ -482,19 +489,9 @@ class NMPCController:
             X, U = self.ocp.unpack(S.plan)
             info.update(predicted_x=self.pad_plan_states(X), predicted_u=U,
                         predicted_t=t + self.ocp.node_times(self.cfg.h))  # fmt: skip
-            if limited is not None:
-                self._battery_slacks(x_meas, u, info)
         info.update(solve_ms=(time.perf_counter() - t0) * 1e3,
                     cpu_ms=(time.process_time() - self._cpu0) * 1e3)  # fmt: skip
         return u, info
-
-    def _push_bounds(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        """Input bounds into the C loop, when they changed (they enter at the feedback phase:
-        the preparation stays valid)."""
-        key = (tuple(lo), tuple(hi))
-        if key != self._bounds_set:
-            self.solver.set_input_bounds(lo, hi)
-            self._bounds_set = key
 
     def _fail(self, t, t0, status, info):
         u = self._fallback_u(t)

@@ -26,11 +26,13 @@ def shift_plan(ocp, w_prev: np.ndarray, t_prev: float, t: float, h: float) -> np
     return ocp.pack_w(Xs, Us)
 
 
-def shift_active(act: np.ndarray, lam: np.ndarray, t_prev: float, t: float, h: float) -> None:
-    """Move the input active set ``act`` (N * NU) and the ground multipliers ``lam[:N]`` in place
-    by round((t - t_prev) / h) nodes (half to even); the tail repeats the last stage's active
-    set and gets zero multipliers; the energy and reserve multipliers (``lam[N:]``) are kept."""
-    N = lam.size - 2
+def shift_active(act: np.ndarray, lam: np.ndarray, t_prev: float, t: float, h: float,
+                 shift_duals) -> None:  # fmt: skip
+    """Move the input active set ``act`` (N * NU) in place by round((t - t_prev) / h) nodes
+    (half to even; the tail repeats the last stage's active set) and the QP's row multipliers
+    ``lam`` with ``shift_duals(lam, s)`` (the C's own, ``emsqp_shift_duals``: the rows' layout
+    is written once, in riccati.c)."""
+    N = act.size // M.NU
     s = int(round((t - t_prev) / h))
     if s <= 0:
         return
@@ -38,6 +40,4 @@ def shift_active(act: np.ndarray, lam: np.ndarray, t_prev: float, t: float, h: f
     a = act.reshape(N, M.NU)
     a[:-s] = a[s:].copy()
     a[-s:] = a[-s - 1] if s < N else 0
-    g = lam[:N]
-    g[:-s] = g[s:].copy()
-    g[-s:] = 0.0
+    shift_duals(lam, s)

@@ -76,11 +76,16 @@ class NMPCConfig:
     energy_eps: float = math.inf
     soc_reserve_pct: float = -math.inf  # SOC at the end of the horizon >= reserve
     slack_penalty: float = 1e4  # exact L1 penalty rho of the soft constraints
-    # battery limits (issue 10), applied by the controller as a throttle bound recomputed every
-    # step (energympc.control.nmpc): loaded cell voltage >= v_min_cell_v [V], pack current
-    # <= i_max_a [A]
+    # battery limits (issue 18): rows of the embedded QP on the predicted states, loaded cell
+    # voltage >= v_min_cell_v [V] and pack current <= i_max_a [A] at every node, soft: a
+    # violation s costs battery_l1 s + battery_l2 s^2 / 2 (IPOPT: a throttle bound instead)
     v_min_cell_v: float = -math.inf
     i_max_a: float = math.inf
+    battery_l1: float = 1e4
+    battery_l2: float = 1e4
+    # a plan older than this [s] is never flown: the embedded RTI cold-starts (energympc_nmpc.h);
+    # None: the horizon (a plan whose last node is past)
+    max_plan_age_s: float | None = None
     hess_reg: float = 1e-8  # Levenberg term added to the QP Hessian (keeps the Riccati PD)
     extra: dict = field(default_factory=dict)
 
@@ -199,8 +204,12 @@ class NMPCConfig:
         vec("wind_mps", 3)
         if np.any(lo > hi):
             bad("u_upper", "u_lower <= u_upper in every entry")
-        for k in ("mayer_factor", "w_track", "w_energy", "slack_penalty", "hess_reg"):
+        for k in ("mayer_factor", "w_track", "w_energy", "slack_penalty", "hess_reg",
+                  "battery_l1", "battery_l2"):  # fmt: skip
             num(k, 0.0, form="a finite number >= 0")
+        if self.max_plan_age_s is not None:
+            num("max_plan_age_s", 0.0, form="a positive age [s] (or None: the horizon)",
+                lo_open=True, inf=True)  # fmt: skip
         for k in SCALE_KEYS:
             if getattr(self, k) is not None:  # None: the first OCP's (with_energy_weight)
                 num(k, 0.0, form="a positive number (or None: the first OCP's)", lo_open=True)
@@ -215,6 +224,11 @@ class NMPCConfig:
     def scales_pending(self) -> tuple[str, ...]:
         """The scales still to be taken from the first OCP (None: :meth:`with_energy_weight`)."""
         return tuple(k for k in SCALE_KEYS if getattr(self, k) is None)
+
+    @property
+    def plan_age_limit_s(self) -> float:
+        """The age [s] beyond which a plan is never flown (``max_plan_age_s``, or the horizon)."""
+        return self.horizon_s if self.max_plan_age_s is None else self.max_plan_age_s
 
     @property
     def h(self) -> float:

@@ -96,6 +96,11 @@ class MultipleShootingOCP:
             ["x", "u", "xref", "P"],
             ["xn", "A", "B", "l", "g", "H", "E", "dE", "l_track"],
         )
+        # the two outputs the horizon's cost terms need, without the dynamics' Jacobians (a
+        # map over f_stage would evaluate them: a generated function computes every output)
+        cost_only = cost(Xm, Um, Rm, Pm)
+        self.f_stage_cost = ca.Function("ems_stage_cost", [Xm, Um, Rm, Pm],
+                                        [cost_only[3], cost_only[5]])  # fmt: skip
 
         l_term = s["mayer"] * l_nc(x, xref, s["Q"])
         self.f_term = ca.Function(
@@ -114,42 +119,62 @@ class MultipleShootingOCP:
         derivative code instead of S times it: the compile time grows superlinearly with the
         size of one function, and the battery makes the model several times larger.
 
+        A substep's Jacobian is its forward sensitivity: RK4 applied to the variational
+        equation S' = f_x S + [0 f_u], S(0) = [I 0] (for an explicit Runge-Kutta step this is
+        exactly the derivative of the step), with the model's Jacobian at each stage. Its
+        state entries are the plain RK4 step's operations, bit for bit. It is 30 % fewer
+        operations than differentiating the substep's expression, and the chain keeps the
+        substep Jacobian's sparsity (A_S ... A_1 has the nonzeros of A_1: half a dense
+        product).
+
         The pack voltage of each RK4 stage is a Newton iteration (energympc.battery.propulsion).
         The substep's Jacobians hold its iterate before the last step fixed (``v_hat``, one per
         stage, substituted afterwards): the implicit-function derivative dV = -g_z / g_V dz, to
         the residual of that iterate (below 1e-8 relative, tested), instead of the derivative
-        of every step of the iteration. The values are the model's bit for bit; the substep's
-        C runs 30 % faster (3.4 vs 4.9 us here)."""
-        x = ca.SX.sym("x", self.nx)
+        of every step of the iteration. The values are the model's bit for bit."""
+        nx, nz = self.nx, self.nz
+        x = ca.SX.sym("x", nx)
         u = ca.SX.sym("u", NU)
         v_hat = ca.SX.sym("v_hat", 4)  # RK4: four stages
+        y, vh = ca.SX.sym("y", nx), ca.SX.sym("vh")
+        fy = M.dynamics(y, u, s["p"], s["wind"], vh)
+        model = ca.Function("ems_model_jac", [y, u, P, vh],
+                            [fy, ca.jacobian(fy, y), ca.jacobian(fy, u)])  # fmt: skip
         stages = []  # the state at which each stage evaluates the dynamics
 
-        def f(y, uu, pp, ww):
-            stages.append(y)
-            return M.dynamics(y, uu, pp, ww, v_hat[len(stages) - 1])
+        def f(Y, uu, pp, ww):  # (state, vec(S)) -> (f, vec(f_x S + [0 f_u]))
+            stages.append(Y[:nx])
+            k, fx, fu = model(Y[:nx], uu, P, v_hat[len(stages) - 1])
+            dk = ca.mtimes(fx, ca.reshape(Y[nx:], nx, nz)) + ca.horzcat(ca.SX(nx, nx), fu)
+            return ca.vertcat(k, ca.vec(ca.densify(dk)))
 
-        x1 = M.rk4(f, x, u, s["p"], s["wind"], s["h"] / self.substeps, 1)
-        A, B = ca.jacobian(x1, x), ca.jacobian(x1, u)
+        S0 = ca.densify(ca.horzcat(ca.SX.eye(nx), ca.SX(nx, NU)))
+        X1 = M.rk4(f, ca.vertcat(x, ca.vec(S0)), u, s["p"], s["wind"], s["h"] / self.substeps, 1)
+        S1 = ca.reshape(X1[nx:], nx, nz)
+        x1, A, B = X1[:nx], ca.sparsify(S1[:, :nx]), ca.sparsify(S1[:, nx:])
         v = []  # stage i's iterate, through the stages before it
-        for i, y in enumerate(stages):
-            vi = M.voltage_before_last_step(y, u, s["p"])
+        for i, yi in enumerate(stages):
+            vi = M.voltage_before_last_step(yi, u, s["p"])
             v.append(ca.substitute(vi, v_hat[:i], ca.vertcat(*v)) if i else vi)
         x1, A, B = ca.substitute([x1, A, B], [v_hat], [ca.vertcat(*v)])
         sub = ca.Function("ems_rk4_substep", [x, u, P], [x1, A, B], {"cse": True})
-        # the chain rule as straight-line code over the substep Jacobian's nonzeros (CasADi's
-        # generic sparse product in MX costs twice as much)
+        # the chain rule as straight-line code over the nonzeros (CasADi's generic sparse product
+        # in MX costs twice as much); the product of substep Jacobians keeps their sparsity
         Aj, Bj = ca.SX.sym("Aj", sub.sparsity_out(1)), ca.SX.sym("Bj", sub.sparsity_out(2))
-        Ac, Bc = ca.SX.sym("A", self.nx, self.nx), ca.SX.sym("B", self.nx, NU)
-        chain = ca.Function("ems_chain", [Aj, Bj, Ac, Bc],
-                            [ca.mtimes(Aj, Ac), ca.mtimes(Aj, Bc) + Bj])  # fmt: skip
-        Xm, Um, Pm = ca.MX.sym("x", self.nx), ca.MX.sym("u", NU), ca.MX.sym("P", P.shape[0])
+        Ac, Bc = ca.SX.sym("A", sub.sparsity_out(1)), ca.SX.sym("B", sub.sparsity_out(2))
+        An, Bn = ca.mtimes(Aj, Ac), ca.mtimes(Aj, Bc) + Bj
+        if An.sparsity() != Ac.sparsity() or Bn.sparsity() != Bc.sparsity():  # a model whose
+            Ac, Bc = ca.SX.sym("A", nx, nx), ca.SX.sym("B", nx, NU)  # products fill in: dense
+            An, Bn = ca.mtimes(Aj, Ac), ca.mtimes(Aj, Bc) + Bj
+        chain = ca.Function("ems_chain", [Aj, Bj, Ac, Bc], [An, Bn])
+        Xm, Um, Pm = ca.MX.sym("x", nx), ca.MX.sym("u", NU), ca.MX.sym("P", P.shape[0])
         xk, A, B = sub(Xm, Um, Pm)
-        A, B = ca.densify(A), ca.densify(B)
+        if chain.sparsity_in(2).is_dense():
+            A, B = ca.densify(A), ca.densify(B)
         for _ in range(self.substeps - 1):
             xk, Aj, Bj = sub(xk, Um, Pm)
             A, B = chain(Aj, Bj, A, B)
-        return ca.Function("ems_dyn", [Xm, Um, Pm], [xk, A, B])
+        return ca.Function("ems_dyn", [Xm, Um, Pm], [xk, ca.densify(A), ca.densify(B)])
 
     def _split(self, W, P):
         N = self.N
@@ -241,17 +266,36 @@ class MultipleShootingOCP:
         X, U, xN, st, term = self._mapped(W, P)
         xn, A, B, l, g, H, E, dE, _ = st
         b = xn - ca.horzcat(X[:, 1:], xN)
-        outs = [b, A, B, g, H, dE, term[1], term[2], ca.sum2(E), ca.sum2(l) + term[0]]
+        V, dV, cur, dI = self._pack_map()(X, U, P)
+        outs = [b, A, B, g, H, dE, term[1], term[2], ca.sum2(E), ca.sum2(l) + term[0],
+                V, dV, cur, dI]  # fmt: skip
         return ca.Function("ems_lin", [W, P], [ca.densify(o) for o in outs], ["w", "P"],
-                           ["b", "A", "B", "g", "H", "dE", "gN", "HN", "E", "J"])  # fmt: skip
+                           ["b", "A", "B", "g", "H", "dE", "gN", "HN", "E", "J",
+                            "V", "dV", "I", "dI"])  # fmt: skip
+
+    def _pack_map(self) -> ca.Function:
+        """(X, U, P) -> loaded cell voltage V [V] and pack current I [A] at nodes 0..N-1 under
+        each node's input, with their gradients over z_k = (x_k, u_k): the pack output of the
+        one model, which the QP's battery rows linearise (the limits on the predicted states)."""
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", NU)
+        Ps = ca.SX.sym("P", self.layout.size)
+        p = Ps[self.layout.slices["p"]]
+        z = ca.vertcat(x, u)
+        v_cell = M.terminal_voltage_v(x, u, p) / M.battery_symbols(p)["cells_series"]
+        cur = M.current_a(x, u, p)
+        f = ca.Function("ems_pack", [x, u, Ps],
+                        [v_cell, ca.gradient(v_cell, z), cur, ca.gradient(cur, z)])  # fmt: skip
+        return f.map(self.N, "serial")
 
     def cost_terms_function(self) -> ca.Function:
         """(w, P) -> (J_track, J_energy): tracking cost sum h l + mayer l_nc (unweighted) and the
         energy used over the horizon in the selected measure."""
         W = ca.MX.sym("w", self.nw)
         P = ca.MX.sym("P", self.layout.size)
-        _, _, _, st, term = self._mapped(W, P)
-        return ca.Function("ems_cost_terms", [W, P], [ca.sum2(st[8]) + term[3], ca.sum2(st[6])])
+        X, U, xN, Xref = self._split(W, P)
+        E, l_track = self.f_stage_cost.map(self.N, "serial")(X, U, Xref[:, : self.N], P)
+        term = self.f_term(xN, Xref[:, self.N], P)
+        return ca.Function("ems_cost_terms", [W, P], [ca.sum2(l_track) + term[3], ca.sum2(E)])
 
 
 # --------------------------------------------------------------------------------------------

@@ -2,8 +2,9 @@
 
 One compiled shared library holds the CasADi-generated linearisation ``ems_lin`` (dynamics
 Jacobians, cost gradients and Gauss-Newton Hessians of all N intervals in one call, fixed dense
-layout) and the Riccati QP solver of ``riccati.c`` (primal-dual active set on the input boxes,
-dual Schur complement for the ground, energy and reserve constraints): time O(N). Each SQP
+layout) and the QP that flies, ``riccati.c`` (Riccati recursion; primal-dual active set on the
+input bounds, an exact dual active set on the rows: ground, cell voltage and pack current at every
+node, SOC reserve, energy over the horizon; ``qp.c`` poses them): time O(N). Each SQP
 iteration is two calls from Python: ``prepare`` (linearise at the current guess, independent of
 the measured state) and ``feedback`` (the QP with x_0 = measured state). RTI = one iteration per
 control step; converged = iterate until the step is below ``tol``.
@@ -21,12 +22,22 @@ from pathlib import Path
 
 import numpy as np
 
-from ..ocp import BIG, NU, MultipleShootingOCP, NMPCConfig, soft_constraint_bounds
-from ..vehicle.layout import ISOC
+from ..ocp import NU, MultipleShootingOCP, NMPCConfig
 from . import codegen
 from . import library as _library
 
 STATUS = _library.STATUS  # the C status codes of energympc_nmpc.h, by name
+# sizes and indices of energympc_qp.h (EMS_QP_NOPT, EMS_QP_NINFO, EMS_QI_*)
+QP_NOPT, QP_NINFO = 11, 13
+QI_ITER, QI_LAM_E, QI_LAM_DYN, QI_SLACK_V, QI_SLACK_I = 0, 2, 4, 7, 8
+
+
+def n_candidates(ocp: MultipleShootingOCP) -> int:
+    """EMS_NG of energympc_qp.h: the QP's row multipliers (asked of the compiled library)."""
+    lib = ctypes.CDLL(str(_library.build_library(ocp)))
+    return int(lib.emsqp_n_duals())
+
+
 _DP = ctypes.POINTER(ctypes.c_double)
 _IP = ctypes.POINTER(ctypes.c_int)
 
@@ -61,8 +72,11 @@ class CompiledSQP:
         lib.emsqp_create.restype = ctypes.c_void_p
         lib.emsqp_free.argtypes = [ctypes.c_void_p]
         lib.emsqp_linearize.argtypes = [ctypes.c_void_p, _DP, _DP, _DP]
+        lib.emsqp_penalty.argtypes = [ctypes.c_void_p, _DP, _DP]
+        lib.emsqp_penalty.restype = ctypes.c_double
         lib.emsqp_solve.argtypes = [ctypes.c_void_p, _DP, _DP, _DP, _DP, _DP, _IP, _DP, _DP, _DP]
         lib.emsqp_costates.argtypes = [ctypes.c_void_p, _DP]
+        lib.emsqp_shift_duals.argtypes = [_DP, ctypes.c_int]
         lib.emsqp_add_hessian.argtypes = [ctypes.c_void_p, _DP]
         self.lib = lib
         self.mem = ctypes.c_void_p(lib.emsqp_create())
@@ -75,15 +89,16 @@ class CompiledSQP:
         self.x0 = np.zeros(ocp.nx)
         self.ulo = np.zeros(NU)
         self.uhi = np.zeros(NU)
-        self.opt = np.zeros(7)
+        self.opt = np.zeros(QP_NOPT)
         self.act = np.zeros(N * NU, dtype=np.int32)
-        self.lam = np.zeros(N + 2)
+        self.lam = np.zeros(n_candidates(ocp))
         self.dw = np.zeros(ocp.nw)
-        self.info = np.zeros(6)
+        self.info = np.zeros(QP_NINFO)
         self.out = np.zeros(3)
         p = {k: getattr(self, k).ctypes.data_as(_DP) for k in
              ("w", "P", "x0", "ulo", "uhi", "opt", "lam", "dw", "info", "out")}  # fmt: skip
         self._prep_args = (self.mem, p["w"], p["P"], p["out"])
+        self._pen_args = (self.mem, p["w"], p["opt"])
         self._fb_args = (self.mem, p["w"], p["x0"], p["ulo"], p["uhi"], p["opt"],
                          self.act.ctypes.data_as(_IP), p["lam"], p["dw"], p["info"])  # fmt: skip
 
@@ -94,11 +109,18 @@ class CompiledSQP:
             pass
 
     def set_options(self, cfg: NMPCConfig, max_qp_iter: int = 100, tol: float = 1e-9):
-        eps, res = soft_constraint_bounds(cfg)
+        """The QP's options (EMS_QO_* of energympc_qp.h) from ``cfg``; infinite limits go as
+        they are (the C reads |value| >= NO_LIMIT as none)."""
         self.ulo[:] = cfg.u_lower
         self.uhi[:] = cfg.u_upper
-        self.opt[:] = [cfg.z_max_m, eps if eps < BIG else 1e300, res if res > -BIG else -1e300,
-                       cfg.slack_penalty, max_qp_iter, tol, max(cfg.hess_reg, 1e-12)]  # fmt: skip
+        self.opt[:] = [cfg.z_max_m, cfg.energy_eps, cfg.soc_reserve_pct, cfg.slack_penalty,
+                       max_qp_iter, tol, max(cfg.hess_reg, 1e-12), cfg.v_min_cell_v, cfg.i_max_a,
+                       cfg.battery_l1, cfg.battery_l2]  # fmt: skip
+
+    def penalty(self) -> float:
+        """The soft rows' penalty at the prepared point under the options (qp.c's, which the C
+        SQP's merit function uses)."""
+        return float(self.lib.emsqp_penalty(*self._pen_args))
 
     def prepare(self) -> int:
         """Linearise at self.w with self.P; self.out = [J, energy used, ||defects||_1]."""
@@ -107,6 +129,11 @@ class CompiledSQP:
     def feedback(self) -> int:
         """QP at the prepared linearisation with x_0 = self.x0; step in self.dw."""
         return self.lib.emsqp_solve(*self._fb_args)
+
+    def shift_duals(self, lam: np.ndarray, s: int) -> None:
+        """The row multipliers ``lam`` moved ``s`` nodes earlier in place (riccati.c's)."""
+        assert lam.dtype == np.float64 and lam.flags.c_contiguous and lam.size == self.lam.size
+        self.lib.emsqp_shift_duals(lam.ctypes.data_as(_DP), int(s))
 
     def costates(self) -> np.ndarray:
         """Dynamics multipliers of the last QP, (nx, N): column k = lambda_{k+1}."""
@@ -132,12 +159,6 @@ class EmbeddedSolver:
         self.lib = CompiledSQP(ocp)
         self._hdyn = None
 
-    def penalty(self, cfg: NMPCConfig, w: np.ndarray, energy: float) -> float:
-        """Exact-penalty value of the soft constraints at w (what the slacks cost in IPOPT)."""
-        eps, res = soft_constraint_bounds(cfg)
-        soc_n = w[self.ocp.ix(self.ocp.N)][ISOC]
-        return cfg.slack_penalty * (max(0.0, energy - eps) + max(0.0, res - soc_n))
-
     def _dynamics_curvature(self, P) -> np.ndarray:
         """sum_i lambda_{k+1,i} d2F_i/dz2 at the prepared point for every interval (nz, nz N):
         in-memory CasADi (only the converged mode's last iterations use it)."""
@@ -154,7 +175,7 @@ class EmbeddedSolver:
             H = ca.hessian(ca.dot(lam, xn) + lam_e * s["h"] * rate, ca.vertcat(x, u))[0]
             self._hdyn = ca.Function("ems_hdyn", [x, u, lam, lam_e, Ps], [H]).map(self.ocp.N)
         X, U = self.ocp.unpack(self.lib.w)
-        lam_e = float(self.lib.lam[self.ocp.N])
+        lam_e = float(self.lib.info[QI_LAM_E])
         return np.array(self._hdyn(X[:-1].T, U.T, self.lib.costates(), lam_e, P))
 
     def solve(self, x0, P, cfg, w, act=None, lam=None, *, max_iter=1, tol=1e-8, exact=True):
@@ -196,7 +217,7 @@ class EmbeddedSolver:
                 L.prepare()
                 flag = L.feedback()
             fb_ms += (time.perf_counter() - t0) * 1e3
-            qp_it += int(L.info[0])
+            qp_it += int(L.info[QI_ITER])
             if flag:
                 status = STATUS.get(flag, "qp_failed")
                 break
@@ -211,19 +232,25 @@ class EmbeddedSolver:
                 L.prepare()
                 status = "ok"
                 break
-            sigma = max(sigma, 1.5 * float(L.info[4]))
+            sigma = max(sigma, 1.5 * float(L.info[QI_LAM_DYN]))
             w0, dw = L.w.copy(), L.dw.copy()
             phi0 = self._merit(cfg, w0, sigma)
             t0 = time.perf_counter()
-            alpha = 1.0
+            alpha, accepted = 1.0, False
             for _ in range(16):
                 np.copyto(L.w, w0 + alpha * dw)
                 bad = L.prepare() != 0
                 # non-increase of the merit (a relative Armijo margin stalls near the optimum,
                 # where the decrease per step is at the rounding level)
                 if not bad and self._merit(cfg, L.w, sigma) <= phi0 + 1e-13 * abs(phi0):
+                    accepted = True
                     break
                 alpha *= 0.5
+            if not accepted:  # as rti.c: back to the last accepted iterate, and say so
+                np.copyto(L.w, w0)
+                bad = L.prepare() != 0
+                status = "line_search"
+                break
             exact = use_exact and step < 3e-2
             if exact and not bad:
                 L.add_hessian(self._dynamics_curvature(P))
@@ -235,11 +262,12 @@ class EmbeddedSolver:
             w=L.w.copy(), status=status, ok=ok, iterations=it, qp_iterations=qp_it,
             prep_ms=prep_ms, feedback_ms=fb_ms, cost=float(L.out[0]), energy=float(L.out[1]),
             act=L.act.copy(), lam=L.lam.copy(), step=step,
+            slack_v=float(L.info[QI_SLACK_V]), slack_i=float(L.info[QI_SLACK_I]),
         )  # fmt: skip
 
     def _merit(self, cfg, w, sigma):
         L = self.lib
-        return float(L.out[0] + sigma * L.out[2] + self.penalty(cfg, w, float(L.out[1])))
+        return float(L.out[0] + sigma * L.out[2] + L.penalty())
 
     def evaluate(self, P, w) -> tuple[float, float]:
         """(J without penalty, energy used) at w."""
@@ -255,9 +283,11 @@ class EmsInfo(ctypes.Structure):
     """``ems_info`` of energympc_nmpc.h."""
 
     _fields_ = [(n, ctypes.c_int) for n in ("status", "qp_status", "cold_start", "iterations",
-                                             "qp_iterations", "plan_valid")] + [
+                                             "qp_iterations", "plan_valid", "fly",
+                                             "qp_dual_iterations", "factorizations")] + [
         (n, ctypes.c_double) for n in ("prep_ms", "feedback_ms", "cost", "energy", "step",
-                                       "t_plan")]  # fmt: skip
+                                       "t_plan", "plan_age_s", "slack_v", "slack_i", "slack_e",
+                                       "slack_r", "v_cell_plan")]  # fmt: skip
 
 
 _LIBS: dict[str, ctypes.CDLL] = {}
@@ -283,6 +313,8 @@ def load_library(ocp: MultipleShootingOCP) -> ctypes.CDLL:
             "ems_set_param_block": ([vp, i, i, vp], i),
             "ems_u0": ([vp], vp), "ems_last_info": ([vp], vp), "ems_params": ([vp], vp),
             "ems_closed_loop": ([vp, vp, vp], i),
+            "ems_set_battery_limits": ([vp, d, d, d, d], i),
+            "ems_set_max_plan_age": ([vp, d], i), "ems_set_clock": ([vp, vp], None),
         }  # fmt: skip
         for name, (args, res) in sig.items():
             f = getattr(lib, name)
@@ -303,6 +335,9 @@ class RTISolver:
         self.mem = self.lib.ems_create()
         if not self.mem:
             raise RuntimeError("energympc: could not allocate the embedded NMPC workspace")
+        # the core makes no system call: its timings come through the hook (ems_platform.c)
+        self.lib.ems_set_clock(self.mem, ctypes.cast(self.lib.ems_clock_monotonic_ms,
+                                                     ctypes.c_void_p))  # fmt: skip
         self._x = np.zeros(ocp.nx)
         self._xref = np.zeros(ocp.layout.slices["xref"].stop - ocp.layout.slices["xref"].start)
         self._px, self._pxref = self._x.ctypes.data, self._xref.ctypes.data
@@ -343,13 +378,13 @@ class RTISolver:
         self._check(lib.ems_set_options(m, int(cold_iterations), float(tol)), "ems_set_options")
         self._check(lib.ems_set_qp_options(m, int(max_qp_iter), float(qp_tol),
                                            max(cfg.hess_reg, 1e-12)), "qp options")  # fmt: skip
-
-    def set_input_bounds(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        """Input bounds of the QP from the next step on (no new preparation needed)."""
-        lo = np.ascontiguousarray(lo, float)
-        hi = np.ascontiguousarray(hi, float)
-        self._check(self.lib.ems_set_input_bounds(self.mem, lo.ctypes.data, hi.ctypes.data),
-                    "bounds")  # fmt: skip
+        self._check(
+            lib.ems_set_battery_limits(
+                m, cfg.v_min_cell_v, cfg.i_max_a, cfg.battery_l1, cfg.battery_l2
+            ),
+            "ems_set_battery_limits",
+        )
+        self._check(lib.ems_set_max_plan_age(m, cfg.plan_age_limit_s), "ems_set_max_plan_age")
 
     def reset(self) -> None:
         self.lib.ems_reset(self.mem)

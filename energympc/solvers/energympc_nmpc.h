@@ -33,12 +33,13 @@
  * ems_create or ems_reset): guess = measured state held, initial input on every interval;
  * Gauss-Newton SQP with a backtracking line search on the L1 merit function, at most
  * cold_iterations iterations (ems_set_options); EMS_MAX_ITER if it stops there, and the last
- * iterate (finite) is then stored as the plan and its first input returned: the caller decides
- * whether to fly it (energympc's Python controller does, and says so in its info).
+ * iterate (finite) is then stored as the plan, its first input returned and info.fly = 1 when
+ * every QP of it converged; a failed QP or line search (EMS_LINE_SEARCH) is never flown.
  *
  * On any other status than EMS_OK (and EMS_MAX_ITER of a cold start) the plan is not updated:
  * ems_get_u0 returns the previous plan's input for the current time (the initial input if there
- * is none), clipped to the input bounds. Status codes reach the caller unchanged. */
+ * is none or it is older than the maximum plan age), clipped to the input bounds, and
+ * info.fly = 0. Status codes reach the caller unchanged. */
 #ifndef ENERGYMPC_NMPC_H
 #define ENERGYMPC_NMPC_H
 
@@ -50,30 +51,52 @@
 extern "C" {
 #endif
 
+/* Work per control period (fixed worst case): the cold start runs at most cold_iterations SQP
+ * iterations, each at most 17 linearisations (16 line-search halvings); every QP at most
+ * max_iter input active-set iterations (ems_set_qp_options), each one Riccati factorisation
+ * O(N (NX+NU)^3) and at most 4 EMS_NA_MAX dual iterations (each a vector pass O(N NX^2) and a
+ * Cholesky of at most EMS_NA_MAX rows). A warm step is one linearisation and one QP. No
+ * allocation after ems_init / ems_create; no system call (time through ems_set_clock). */
+
 /* status codes (every function that can fail returns one) */
 #define EMS_OK 0            /* converged QP, finite plan */
-#define EMS_MAX_ITER 1      /* iteration limit: cold-start SQP or the QP's active set */
+#define EMS_MAX_ITER 1      /* the cold-start SQP reached its iteration cap (every QP converged) */
 #define EMS_INFEASIBLE 2    /* a hard constraint the free inputs cannot satisfy */
 #define EMS_NONFINITE 3     /* NaN/Inf in the state, the linearisation or the step */
-#define EMS_FACTORIZATION 4 /* a stage KKT matrix is not positive definite */
+#define EMS_FACTORIZATION 4 /* a stage KKT matrix (or the rows' Schur complement) is not PD */
 #define EMS_BAD_INPUT 5     /* a setter got a bad argument (nothing changed) */
+#define EMS_QP_MAX_ITER 6   /* the QP's active set did not settle within its caps */
+#define EMS_LINE_SEARCH 7   /* the cold-start SQP found no step that does not increase the merit */
 
 typedef struct ems_nmpc ems_nmpc;
 
-/* What the last step did (timings measured in C with a monotonic clock). */
+/* What the last step did. fly is the policy: 1 if u0 comes from a plan this step produced (a
+ * converged step, or a cold start at its SQP cap with every QP converged); 0 if u0 is the
+ * fallback (the last plan's input while it is younger than the maximum plan age, else the
+ * initial input): the caller's safety layer takes over. Timings come from the clock hook
+ * (ems_set_clock; 0 without one). */
 typedef struct {
   int status;        /* EMS_* of the last ems_feedback / ems_step */
   int qp_status;     /* EMS_* of the last QP */
   int cold_start;    /* 1 if the last step started from no plan */
   int iterations;    /* SQP iterations of the last step (1 for a warm RTI step) */
-  int qp_iterations; /* active-set iterations summed over the SQP iterations */
-  int plan_valid;    /* 1 if there is a stored plan */
+  int qp_iterations; /* the QP's outer (input active-set) iterations, summed over the SQP */
+  int plan_valid;    /* 1 if there is a stored plan younger than the maximum age */
+  int fly;           /* 1: fly u0 (see above); 0: fall back */
+  int qp_dual_iterations; /* the QP's dual active-set iterations, summed */
+  int factorizations;     /* Riccati factorisations, summed */
   double prep_ms;    /* preparation: shift + linearisation (+ line searches of a cold start) */
   double feedback_ms;
   double cost;    /* J at the last linearisation point (without the soft-constraint penalty) */
   double energy;  /* energy used over the horizon at that point, in the selected measure */
   double step;    /* max |dw| of the last QP step */
   double t_plan;  /* time of the stored plan [s] */
+  double plan_age_s;  /* t - t_plan (INFINITY without a plan) */
+  double slack_v;     /* largest slack of the cell-voltage rows of the last QP [V] */
+  double slack_i;     /* largest slack of the pack-current rows [A] */
+  double slack_e;     /* slack of the energy row (selected measure) */
+  double slack_r;     /* slack of the SOC reserve row [%] */
+  double v_cell_plan; /* lowest linearised loaded cell voltage of the last QP's plan [V] */
 } ems_info;
 
 /* memory */
@@ -100,6 +123,17 @@ int ems_set_initial_input(ems_nmpc *m, const double *u);
 int ems_set_options(ems_nmpc *m, int cold_iterations, double tol);
 /* QP: active-set iterations, tolerance, Levenberg term (> 0; ems_set_params sets it from REG) */
 int ems_set_qp_options(ems_nmpc *m, int max_iter, double tol, double reg);
+/* battery rows on the predicted states, nodes 0..N-1: loaded cell voltage >= v_min_cell [V]
+ * and pack current <= i_max [A] (+-INFINITY or |value| >= 1e8 = none), soft: a violation s
+ * costs l1 s + 1/2 l2 s^2 (l1, l2 >= 0) */
+int ems_set_battery_limits(ems_nmpc *m, double v_min_cell, double i_max, double l1, double l2);
+/* a plan older than age_s [s] is never flown nor shifted: the fallback is the initial input
+ * and the next step is a cold start (default: no limit) */
+int ems_set_max_plan_age(ems_nmpc *m, double age_s);
+/* the time hook for the timings [ms, monotonic] (the core makes no system call; NULL: none).
+ * ems_platform.c has a POSIX one, ems_clock_monotonic_ms. */
+void ems_set_clock(ems_nmpc *m, double (*clock_ms)(void));
+double ems_clock_monotonic_ms(void);
 
 /* the real-time iteration */
 int ems_prepare(ems_nmpc *m, double t); /* shift + linearise (cold: needs the state set) */

@@ -29,6 +29,7 @@ int main(int argc, char **argv) {
     fprintf(stderr, "example_closed_loop: could not create the NMPC\n");
     return 1;
   }
+  ems_set_clock(m, ems_clock_monotonic_ms); /* the timings' hook: this target has POSIX */
   int bad = ems_set_params(m, ems_default_params);
   bad |= ems_set_input_bounds(m, ems_default_u_lo, ems_default_u_hi);
   bad |= ems_set_limits(m, EMS_DEFAULT_Z_MAX, EMS_DEFAULT_ENERGY_EPS, EMS_DEFAULT_SOC_RESERVE);

@@ -26,10 +26,13 @@ from pathlib import Path
 from ..vehicle import model as M
 from . import codegen
 
-HEADERS = ("energympc_nmpc.h", "energympc_qp.h", "energympc_closed_loop.h")
-SOURCES = ("riccati.c", "rti.c", "closed_loop.c")
+HEADERS = ("energympc_nmpc.h", "energympc_riccati.h", "energympc_qp.h", "energympc_closed_loop.h")
+# the core (riccati.c: the QP, qp.c: the OCP's QP, rti.c: the RTI loop) makes no system call;
+# ems_platform.c is the POSIX clock of the timing hook, closed_loop.c the simulator in C
+SOURCES = ("riccati.c", "qp.c", "rti.c", "ems_platform.c", "closed_loop.c")
+# the EMS_* codes of energympc_nmpc.h
 STATUS = {0: "ok", 1: "max_iter", 2: "infeasible", 3: "nonfinite", 4: "factorization",
-          5: "bad_input"}  # fmt: skip
+          5: "bad_input", 6: "qp_max_iter", 7: "line_search"}  # fmt: skip
 # the library's own flags: no FMA contraction, so that it computes what a strict -std=c99 build
 # (the export, any target) computes, to the last bit where libm agrees
 LIBRARY_FLAGS = (*codegen.DEFAULT_FLAGS, "-ffp-contract=off")

@@ -1,147 +1,120 @@
-/* energympc embedded QP: Riccati recursion with a primal-dual active set on the input boxes and
- * a dual (Schur-complement) active set on the few general constraints (ground z <= z_max on
- * nodes 1..N, energy used <= eps and SOC_N >= reserve, the last two softened by an exact L1
- * penalty: their multipliers are capped at rho).
+/* riccati.c - the QP that flies (energympc_riccati.h): Riccati recursion with a primal-dual
+ * active set on the input bounds and an exact dual active set on the rows and state bounds.
  *
- * The Gauss-Newton QP, in delta form around the current iterate w = (x_0, u_0, ..., x_N):
- *   min  sum_k 1/2 z_k' H_k z_k + g_k' z_k + 1/2 dx_N' H_N dx_N + g_N' dx_N,  z_k = (dx_k, du_k)
- *   s.t. dx_{k+1} = A_k dx_k + B_k du_k + b_k,  dx_0 = x_meas - x_0,
- *        u_lo - u_k <= du_k <= u_hi - u_k,   a_j' z <= beta_j  (j: general constraints)
- * Each outer iteration factorises the stage KKT systems once (O(N (nx+nu)^3)) with the active
- * inputs fixed at their bounds, then solves for the general-constraint multipliers with cheap
- * vector passes (O(N nx^2) each), then updates the input active set from the multipliers.
- * Compiled together with the CasADi-generated function ``ems_lin`` (the linearisation);
- * sizes are the compile-time constants of energympc_dims.h. The RTI loop (rti.c) reaches it only
- * through energympc_qp.h. Status codes: EMS_* of energympc_nmpc.h. */
-#include <math.h>
-#include <stdlib.h>
-#include <string.h>
+ * For a fixed input active set the stage KKT systems are factorised once (O(N (NX+NU)^3)).
+ * A row j with multiplier lam_j adds lam_j a_j to the gradient; the solution is linear in the
+ * multipliers, z(lam) = z_b + sum_j lam_j Z_j, with Z_j = -K^{-1} a_j from one vector pass. The
+ * multipliers solve the dual, a convex QP with bounds only:
+ *   min_lam 1/2 lam' G lam - lam' (v_b - beta) + sum_soft 1/2 (lam_j - l1_j)_+^2 / l2_j,
+ *   0 <= lam_j <= l1_j (L1-only soft rows; hard rows and L2 rows: no upper bound),
+ * G_ij = a_i' K^{-1} a_j, v_b the row values at z_b; its gradient is beta - v(lam) (+ the L2
+ * term). Solved by an active-set method on the bounds with a ratio test (breakpoints at 0, at
+ * l1 and at the L2 kink), which decreases the dual at every step. Then the inputs' multipliers
+ * update their active set. Full PDAS can cycle (it does on this OCP's cold starts): after 8
+ * sweeps the input bounds join the rows in the dual (started from the PDAS multipliers), whose
+ * ratio test cannot cycle, and the inputs are all free in the factorisation.
+ * Tolerances are relative to the data (the rows' and bounds' own scales). */
+#include "energympc_riccati.h"
 
-#include "energympc_nmpc.h"
-#include "energympc_qp.h"
+#include <math.h>
+#include <string.h>
 
 #define NX EMS_NX
 #define NU EMS_NU
-#define NZ (NX + NU)
+#define NZ EMS_QZ
 #define NN EMS_N
-#define NG EMS_NG  /* ground at nodes 1..N, energy, reserve */
-#define IZ EMS_IZ   /* index of the down position p_d in x */
-#define ISOC EMS_ISOC /* index of SOC in x */
+#define QR EMS_QR
+#define QC EMS_QC
+#define NC EMS_NCAND
+#define NA EMS_NA_MAX
+#define NWV (NN * NZ + NX)
+#define OFF_ROWS (2 * NN * NX)
+#define OFF_CPL (OFF_ROWS + 2 * (NN + 1) * QR)
+#define OFF_INP (OFF_CPL + 2 * QC)
+#define PDAS_SWEEPS 8
 
 typedef struct {
-  /* linearisation (from ems_lin) */
-  double b[NN][NX], A[NN][NX * NX], B[NN][NX * NU], g[NN][NZ], H[NN][NZ * NZ], dE[NN][NZ];
-  double gN[NX], HN[NX * NX], E_tot, J;
-  /* factorisation */
   double P[NN + 1][NX * NX], M[NN][NU * NU], Nx[NN][NU * NX], K[NN][NU * NX], L[NN][NU * NU];
-  /* vector pass work */
   double p[NN + 1][NX], kff[NN][NU], m[NN][NU];
-  double dx[NN + 1][NX], du[NN][NU];
-  /* sensitivities of the general constraints */
-  double Zx[NG][NN + 1][NX], Zu[NG][NN][NU];
-  int have_Z[NG];
-  /* gradient work (g + sum lambda a) */
-  double gq[NN][NZ], gqN[NX];
-  double fv[NN][NU];
-  double dxb[NN + 1][NX], dub[NN][NU]; /* base solution without general multipliers */
-  double lamd[NN][NX];                 /* dynamics multipliers lambda_{k+1} of the last QP */
-  double reg;
-  /* CasADi work */
-  const double *arg[64];
-  double *res[64];
-  long long iw[4096];
-  double *w;
-} Mem;
+  double dx[NN + 1][NX], du[NN][NU], dxb[NN + 1][NX], dub[NN][NU];
+  double gq[NN][NZ], gqN[NX], fv[NN][NU];
+  double Zx[NA][NN + 1][NX], Zu[NA][NN][NU]; /* sensitivities of the rows with a slot */
+  int slot[NC], owner[NA], nslot;
+  double beta[NC], l1[NC], l2[NC], v[NC]; /* per candidate side: a' z <= beta */
+  int present[NC], st[NC]; /* st: 0 at zero, 1 free, 2 at the L1 cap, 3 free above the kink */
+  double G[NA * NA], Lg[NA * NA], rhs[NA], dl[NA];
+  double lamd[NN][NX];
+  double reg, hscale;
+  const emsr_data *d;
+} RMem;
 
-int ems_lin(const double **arg, double **res, long long *iw, double *w, int mem);
-int ems_lin_work(long long *sz_arg, long long *sz_res, long long *sz_iw, long long *sz_w);
+size_t emsr_size(void) { return sizeof(RMem); }
 
-static size_t casadi_work(void) {
-  long long a, r, i, w;
-  ems_lin_work(&a, &r, &i, &w);
-  if (a > 64 || r > 64 || i > 4096) return 0;
-  return (size_t)w + 1;
+void *emsr_init(void *buffer) { return buffer; }
+
+int emsr_row_index(int kind, int k, int i, int side) {
+  if (kind == 0) return ((k - 1) * NX + i) * 2 + side;
+  if (kind == 1) return OFF_ROWS + (k * QR + i) * 2 + side;
+  if (kind == 2) return OFF_CPL + i * 2 + side;
+  return OFF_INP + (k * NU + i) * 2 + side;
 }
 
-size_t emsqp_size(void) {
-  size_t nw = casadi_work();
-  return nw ? sizeof(Mem) + nw * sizeof(double) : 0;
-}
-
-void *emsqp_init(void *buffer) {
-  Mem *m = (Mem *)buffer;
-  if (!m || !casadi_work()) return 0;
-  m->w = (double *)(m + 1); /* the CasADi work array follows the struct in the same block */
-  return m;
-}
-
-/* one calloc'ed block (the Python binding of the converged SQP uses these two) */
-void *emsqp_create(void) {
-  size_t n = emsqp_size();
-  void *b = n ? calloc(1, n) : 0;
-  return b ? emsqp_init(b) : 0;
-}
-
-void emsqp_free(void *mm) { free(mm); }
-
-/* Evaluate the linearisation at w (nw) with parameters P; returns the cost J via out[0] and the
- * energy used over the horizon via out[1]. */
-int emsqp_linearize(void *mm, const double *w, const double *P, double *out) {
-  Mem *m = (Mem *)mm;
-  double *res[10] = {&m->b[0][0], &m->A[0][0], &m->B[0][0], &m->g[0][0], &m->H[0][0],
-                     &m->dE[0][0], m->gN, m->HN, &m->E_tot, &m->J};
-  m->arg[0] = w;
-  m->arg[1] = P;
-  for (int i = 0; i < 10; ++i) m->res[i] = res[i];
-  int flag = ems_lin(m->arg, m->res, m->iw, m->w, 0);
-  double l1 = 0;
-  for (int k = 0; k < NN; ++k)
-    for (int i = 0; i < NX; ++i) l1 += fabs(m->b[k][i]);
-  out[0] = m->J;
-  out[1] = m->E_tot;
-  out[2] = l1; /* ||defects||_1, for the SQP merit function */
-  if (flag) return EMS_NONFINITE;
-  return isfinite(m->J) && isfinite(m->E_tot) && isfinite(l1) ? EMS_OK : EMS_NONFINITE;
+void emsr_shift_duals(double *lam, int s) {
+  if (s <= 0) return;
+  if (s > NN) s = NN;
+  /* state bounds: node k (1..N) <- node k + s */
+  for (int k = 1; k <= NN; ++k)
+    for (int j = 0; j < 2 * NX; ++j) {
+      int src = k + s;
+      lam[(k - 1) * 2 * NX + j] = src <= NN ? lam[(src - 1) * 2 * NX + j] : 0.0;
+    }
+  for (int k = 0; k <= NN; ++k)
+    for (int j = 0; j < 2 * QR; ++j) {
+      int src = k + s;
+      lam[OFF_ROWS + k * 2 * QR + j] = src <= NN ? lam[OFF_ROWS + src * 2 * QR + j] : 0.0;
+    }
+  for (int j = OFF_INP; j < NC; ++j) lam[j] = 0.0; /* the inputs' warm start is the active set */
 }
 
 /* ---- small dense helpers (column-major) ---------------------------------------------------- */
-static int chol(double *L, const double *Mat, int n) { /* Mat = L L' (lower) */
+static int chol(double *L, const double *Mat, int n, int ld) { /* Mat = L L' (lower) */
   for (int j = 0; j < n; ++j) {
-    double s = Mat[j + j * n];
-    for (int k = 0; k < j; ++k) s -= L[j + k * n] * L[j + k * n];
+    double s = Mat[j + j * ld];
+    for (int k = 0; k < j; ++k) s -= L[j + k * ld] * L[j + k * ld];
     if (!(s > 0)) return 1;
-    double d = sqrt(s);
-    L[j + j * n] = d;
+    double dd = sqrt(s);
+    L[j + j * ld] = dd;
     for (int i = j + 1; i < n; ++i) {
-      double t = Mat[i + j * n];
-      for (int k = 0; k < j; ++k) t -= L[i + k * n] * L[j + k * n];
-      L[i + j * n] = t / d;
+      double t = Mat[i + j * ld];
+      for (int k = 0; k < j; ++k) t -= L[i + k * ld] * L[j + k * ld];
+      L[i + j * ld] = t / dd;
     }
-    for (int i = 0; i < j; ++i) L[i + j * n] = 0;
   }
   return 0;
 }
 
-static void chol_solve(const double *L, double *x, int n) { /* x <- (L L')^{-1} x */
+static void chol_solve(const double *L, double *x, int n, int ld) { /* x <- (L L')^{-1} x */
   for (int i = 0; i < n; ++i) {
     double s = x[i];
-    for (int k = 0; k < i; ++k) s -= L[i + k * n] * x[k];
-    x[i] = s / L[i + i * n];
+    for (int k = 0; k < i; ++k) s -= L[i + k * ld] * x[k];
+    x[i] = s / L[i + i * ld];
   }
   for (int i = n - 1; i >= 0; --i) {
     double s = x[i];
-    for (int k = i + 1; k < n; ++k) s -= L[k + i * n] * x[k];
-    x[i] = s / L[i + i * n];
+    for (int k = i + 1; k < n; ++k) s -= L[k + i * ld] * x[k];
+    x[i] = s / L[i + i * ld];
   }
 }
 
-/* ---- Riccati factorisation with inputs fixed where act != 0 -------------------------------- */
-static int factorize(Mem *m, const int *act) {
+/* ---- Riccati factorisation with the inputs fixed where act != 0 ------------------------------ */
+static int factorize(RMem *m, const int *act) {
+  const emsr_data *d = m->d;
   double PA[NX * NX], PB[NX * NU], Mt[NU * NU];
-  memcpy(m->P[NN], m->HN, sizeof(m->HN));
+  for (int i = 0; i < NX * NX; ++i) m->P[NN][i] = d->HN[i];
   for (int i = 0; i < NX; ++i) m->P[NN][i + i * NX] += m->reg;
   for (int k = NN - 1; k >= 0; --k) {
-    const double *A = m->A[k], *B = m->B[k], *H = m->H[k], *Pn = m->P[k + 1];
+    const double *A = d->A + k * NX * NX, *B = d->B + k * NX * NU, *H = d->H + k * NZ * NZ;
+    const double *Pn = m->P[k + 1];
     double *Pk = m->P[k], *Mk = m->M[k], *Nk = m->Nx[k], *Kk = m->K[k];
     for (int j = 0; j < NX; ++j)
       for (int i = 0; i < NX; ++i) {
@@ -173,7 +146,6 @@ static int factorize(Mem *m, const int *act) {
         for (int l = 0; l < NX; ++l) s += A[l + i * NX] * PA[l + j * NX];
         Pk[i + j * NX] = s;
       }
-    /* masked system: active inputs are fixed */
     memcpy(Mt, Mk, sizeof(Mt));
     const int *ak = act + k * NU;
     for (int i = 0; i < NU; ++i)
@@ -181,14 +153,14 @@ static int factorize(Mem *m, const int *act) {
         for (int l = 0; l < NU; ++l) Mt[i + l * NU] = Mt[l + i * NU] = 0;
         Mt[i + i * NU] = 1;
       }
-    if (chol(m->L[k], Mt, NU)) return 2;
+    memset(m->L[k], 0, sizeof(m->L[k]));
+    if (chol(m->L[k], Mt, NU, NU)) return 1;
     for (int j = 0; j < NX; ++j) {
       double col[NU];
       for (int i = 0; i < NU; ++i) col[i] = ak[i] ? 0.0 : Nk[i + j * NU];
-      chol_solve(m->L[k], col, NU);
+      chol_solve(m->L[k], col, NU, NU);
       for (int i = 0; i < NU; ++i) Kk[i + j * NU] = col[i];
     }
-    /* P_k = Q + A'PA - N~' K (upper triangle, then mirror) */
     for (int j = 0; j < NX; ++j)
       for (int i = 0; i <= j; ++i) {
         double s = 0;
@@ -197,47 +169,47 @@ static int factorize(Mem *m, const int *act) {
         Pk[j + i * NX] = Pk[i + j * NX];
       }
     for (int i = 0; i < NX; ++i) Pk[i + i * NX] += m->reg;
+    for (int i = 0; i < NX * NX; ++i)
+      if (!isfinite(Pk[i])) return 1;
   }
   return 0;
 }
 
-/* Vector pass: gradients gq (per stage, NZ) and gqN, offsets b (or zero), initial dx0, fixed
- * input values fv (or zero). Fills dx, du (and p, kff, m for the multipliers). */
-static void solve_vec(Mem *m, const int *act, const double (*gq)[NZ], const double *gqN,
-                      int with_b, const double *dx0, int with_fv, double (*dx)[NX],
-                      double (*du)[NU]) {
-  memcpy(m->p[NN], gqN, sizeof(double) * NX);
+/* Vector pass for the gradient (gq, gqN), with or without the offsets b, the initial dx0 and
+ * the fixed input values fv: the solution (dx, du) of the equality-constrained QP. */
+static void solve_vec(RMem *m, const int *act, int affine, double (*dx)[NX], double (*du)[NU]) {
+  const emsr_data *d = m->d;
+  memcpy(m->p[NN], m->gqN, sizeof(double) * NX);
   for (int k = NN - 1; k >= 0; --k) {
-    const double *A = m->A[k], *B = m->B[k], *Pn = m->P[k + 1], *pn = m->p[k + 1];
-    const double *Mk = m->M[k], *Nk = m->Nx[k], *Kk = m->K[k];
+    const double *A = d->A + k * NX * NX, *B = d->B + k * NX * NU, *Pn = m->P[k + 1];
+    const double *pn = m->p[k + 1], *Mk = m->M[k], *Nk = m->Nx[k], *Kk = m->K[k];
     const int *ak = act + k * NU;
     double t[NX], mm[NU], mt[NU], *kf = m->kff[k];
     for (int i = 0; i < NX; ++i) {
       double s = pn[i];
-      if (with_b)
-        for (int l = 0; l < NX; ++l) s += Pn[i + l * NX] * m->b[k][l];
+      if (affine)
+        for (int l = 0; l < NX; ++l) s += Pn[i + l * NX] * d->b[k * NX + l];
       t[i] = s;
     }
     for (int i = 0; i < NU; ++i) {
-      double s = gq[k][NX + i];
+      double s = m->gq[k][NX + i];
       for (int l = 0; l < NX; ++l) s += B[l + i * NX] * t[l];
       mm[i] = s;
       m->m[k][i] = s;
     }
     for (int i = 0; i < NU; ++i) {
       if (ak[i]) {
-        mt[i] = with_fv ? -m->fv[k][i] : 0.0;
+        mt[i] = affine ? -m->fv[k][i] : 0.0;
       } else {
         double s = mm[i];
-        if (with_fv)
+        if (affine)
           for (int l = 0; l < NU; ++l)
             if (ak[l]) s += Mk[i + l * NU] * m->fv[k][l];
         mt[i] = s;
       }
     }
     memcpy(kf, mt, sizeof(mt));
-    chol_solve(m->L[k], kf, NU);
-    /* p_k = q + A' t - Nx' kff + K' (M kff - m) */
+    chol_solve(m->L[k], kf, NU, NU);
     double Mk_m[NU];
     for (int i = 0; i < NU; ++i) {
       double s = -mm[i];
@@ -245,22 +217,22 @@ static void solve_vec(Mem *m, const int *act, const double (*gq)[NZ], const doub
       Mk_m[i] = s;
     }
     for (int j = 0; j < NX; ++j) {
-      double s = gq[k][j];
+      double s = m->gq[k][j];
       for (int l = 0; l < NX; ++l) s += A[l + j * NX] * t[l];
       for (int l = 0; l < NU; ++l) s += -Nk[l + j * NU] * kf[l] + Kk[l + j * NU] * Mk_m[l];
       m->p[k][j] = s;
     }
   }
-  for (int i = 0; i < NX; ++i) dx[0][i] = dx0 ? dx0[i] : 0.0;
+  for (int i = 0; i < NX; ++i) dx[0][i] = affine ? d->x0[i] : 0.0;
   for (int k = 0; k < NN; ++k) {
-    const double *A = m->A[k], *B = m->B[k], *Kk = m->K[k];
+    const double *A = d->A + k * NX * NX, *B = d->B + k * NX * NU, *Kk = m->K[k];
     for (int i = 0; i < NU; ++i) {
       double s = -m->kff[k][i];
       for (int l = 0; l < NX; ++l) s -= Kk[i + l * NU] * dx[k][l];
       du[k][i] = s;
     }
     for (int i = 0; i < NX; ++i) {
-      double s = with_b ? m->b[k][i] : 0.0;
+      double s = affine ? d->b[k * NX + i] : 0.0;
       for (int l = 0; l < NX; ++l) s += A[i + l * NX] * dx[k][l];
       for (int l = 0; l < NU; ++l) s += B[i + l * NX] * du[k][l];
       dx[k + 1][i] = s;
@@ -268,259 +240,475 @@ static void solve_vec(Mem *m, const int *act, const double (*gq)[NZ], const doub
   }
 }
 
-/* a_j' z for general constraint j */
-static double gen_dot(const Mem *m, int j, const double (*dx)[NX], const double (*du)[NU]) {
-  if (j < NN) return dx[j + 1][IZ];
-  if (j == NN) {
-    double s = 0;
-    for (int k = 0; k < NN; ++k) {
-      for (int i = 0; i < NX; ++i) s += m->dE[k][i] * dx[k][i];
-      for (int i = 0; i < NU; ++i) s += m->dE[k][NX + i] * du[k][i];
-    }
+/* ---- rows -------------------------------------------------------------------------------- */
+static const double *row_vec(const RMem *m, int j, int *k) { /* stage row j's C_kr */
+  int r = (j - OFF_ROWS) / 2;
+  *k = r / QR;
+  return m->d->C + (size_t)r * NZ;
+}
+
+/* a_j' z (side included: upper a, lower -a) */
+static double row_dot(const RMem *m, int j, const double (*dx)[NX], const double (*du)[NU]) {
+  double sg = (j & 1) ? -1.0 : 1.0, s = 0;
+  if (j < OFF_ROWS) {
+    int q = j / 2;
+    return sg * dx[q / NX + 1][q % NX];
+  }
+  if (j < OFF_CPL) {
+    int k;
+    const double *c = row_vec(m, j, &k);
+    for (int i = 0; i < NX; ++i) s += c[i] * dx[k][i];
+    if (k < NN)
+      for (int i = 0; i < NU; ++i) s += c[NX + i] * du[k][i];
+    return sg * s;
+  }
+  if (j >= OFF_INP) {
+    int q = (j - OFF_INP) / 2;
+    return sg * du[q / NU][q % NU];
+  }
+  const double *c = m->d->Cc + (size_t)((j - OFF_CPL) / 2) * NWV;
+  for (int k = 0; k < NN; ++k) {
+    for (int i = 0; i < NX; ++i) s += c[k * NZ + i] * dx[k][i];
+    for (int i = 0; i < NU; ++i) s += c[k * NZ + NX + i] * du[k][i];
+  }
+  for (int i = 0; i < NX; ++i) s += c[NN * NZ + i] * dx[NN][i];
+  return sg * s;
+}
+
+/* gq += lam a_j */
+static void row_add(RMem *m, int j, double lam) {
+  double a = (j & 1) ? -lam : lam;
+  if (j < OFF_ROWS) {
+    int q = j / 2, k = q / NX + 1, i = q % NX;
+    if (k < NN) m->gq[k][i] += a;
+    else m->gqN[i] += a;
+    return;
+  }
+  if (j < OFF_CPL) {
+    int k;
+    const double *c = row_vec(m, j, &k);
+    if (k < NN)
+      for (int i = 0; i < NZ; ++i) m->gq[k][i] += a * c[i];
+    else
+      for (int i = 0; i < NX; ++i) m->gqN[i] += a * c[i];
+    return;
+  }
+  if (j >= OFF_INP) {
+    int q = (j - OFF_INP) / 2;
+    m->gq[q / NU][NX + q % NU] += a;
+    return;
+  }
+  const double *c = m->d->Cc + (size_t)((j - OFF_CPL) / 2) * NWV;
+  for (int k = 0; k < NN; ++k)
+    for (int i = 0; i < NZ; ++i) m->gq[k][i] += a * c[k * NZ + i];
+  for (int i = 0; i < NX; ++i) m->gqN[i] += a * c[NN * NZ + i];
+}
+
+static double row_norm2(const RMem *m, int j) {
+  double s = 0;
+  if (j < OFF_ROWS || j >= OFF_INP) return 1.0;
+  if (j < OFF_CPL) {
+    int k;
+    const double *c = row_vec(m, j, &k);
+    for (int i = 0; i < (k < NN ? NZ : NX); ++i) s += c[i] * c[i];
     return s;
   }
-  return -dx[NN][ISOC];
+  const double *c = m->d->Cc + (size_t)((j - OFF_CPL) / 2) * NWV;
+  for (int i = 0; i < NWV; ++i) s += c[i] * c[i];
+  return s;
 }
 
-/* add lam * a_j to the gradient work arrays */
-static void gen_add(Mem *m, int j, double lam) {
-  if (j < NN) {
-    if (j + 1 < NN)
-      m->gq[j + 1][IZ] += lam;
-    else
-      m->gqN[IZ] += lam;
-  } else if (j == NN) {
-    for (int k = 0; k < NN; ++k)
-      for (int i = 0; i < NZ; ++i) m->gq[k][i] += lam * m->dE[k][i];
-  } else {
-    m->gqN[ISOC] -= lam;
+static int absent(double v) { return !(fabs(v) < EMS_NO_LIMIT); }
+
+/* beta, weights and presence of every candidate; EMSR_INFEASIBLE if a hard pair crosses */
+static int setup_rows(RMem *m) {
+  const emsr_data *d = m->d;
+  for (int j = 0; j < NC; ++j) m->present[j] = 0, m->l1[j] = INFINITY, m->l2[j] = 0;
+  for (int k = 1; k <= NN; ++k)
+    for (int i = 0; i < NX; ++i) {
+      double lo = d->xlo[k * NX + i], hi = d->xhi[k * NX + i];
+      int j = emsr_row_index(0, k, i, 0);
+      if (!absent(hi)) m->present[j] = 1, m->beta[j] = hi;
+      if (!absent(lo)) m->present[j + 1] = 1, m->beta[j + 1] = -lo;
+      if (!absent(lo) && !absent(hi) && lo > hi) return EMSR_INFEASIBLE;
+    }
+  for (int k = 0; k <= NN; ++k)
+    for (int r = 0; r < QR; ++r) {
+      int q = k * QR + r, j = emsr_row_index(1, k, r, 0);
+      double lo = d->rlo[q], hi = d->rhi[q], a = d->rl1[q], b = d->rl2[q];
+      int hard = !(a < INFINITY) || (!(b > 0) && !(a < EMS_NO_LIMIT));
+      if (!absent(hi)) m->present[j] = 1, m->beta[j] = hi;
+      if (!absent(lo)) m->present[j + 1] = 1, m->beta[j + 1] = -lo;
+      if (!hard)
+        for (int s = 0; s < 2; ++s) m->l1[j + s] = a, m->l2[j + s] = b > 0 ? b : 0;
+      if (hard && !absent(lo) && !absent(hi) && lo > hi) return EMSR_INFEASIBLE;
+    }
+  for (int c = 0; c < QC; ++c) {
+    int j = emsr_row_index(2, 0, c, 0);
+    double lo = d->clo[c], hi = d->chi[c], a = d->cl1[c], b = d->cl2[c];
+    int hard = !(a < INFINITY) || (!(b > 0) && !(a < EMS_NO_LIMIT));
+    if (!absent(hi)) m->present[j] = 1, m->beta[j] = hi;
+    if (!absent(lo)) m->present[j + 1] = 1, m->beta[j + 1] = -lo;
+    if (!hard)
+      for (int s = 0; s < 2; ++s) m->l1[j + s] = a, m->l2[j + s] = b > 0 ? b : 0;
+    if (hard && !absent(lo) && !absent(hi) && lo > hi) return EMSR_INFEASIBLE;
   }
+  return EMSR_OK;
 }
 
-static void sensitivity(Mem *m, const int *act, int j) {
+static int ensure_slot(RMem *m, const int *act, int j) {
+  if (m->slot[j] >= 0) return 1;
+  if (m->nslot >= NA) return 0;
+  int s = m->nslot++;
+  m->slot[j] = s, m->owner[s] = j;
   memset(m->gq, 0, sizeof(m->gq));
   memset(m->gqN, 0, sizeof(m->gqN));
-  gen_add(m, j, 1.0);
-  solve_vec(m, act, (const double(*)[NZ])m->gq, m->gqN, 0, 0, 0, m->Zx[j], m->Zu[j]);
-  m->have_Z[j] = 1;
+  row_add(m, j, 1.0);
+  solve_vec(m, act, 0, m->Zx[s], m->Zu[s]);
+  return 1;
 }
 
-/* Gaussian elimination with partial pivoting, n <= NG */
-static int dense_solve(double *G, double *r, int n) {
-  for (int c = 0; c < n; ++c) {
-    int piv = c;
-    for (int i = c + 1; i < n; ++i)
-      if (fabs(G[i + c * n]) > fabs(G[piv + c * n])) piv = i;
-    if (fabs(G[piv + c * n]) < 1e-300) return 1;
-    if (piv != c) {
-      for (int l = 0; l < n; ++l) {
-        double t = G[c + l * n];
-        G[c + l * n] = G[piv + l * n];
-        G[piv + l * n] = t;
-      }
-      double t = r[c];
-      r[c] = r[piv];
-      r[piv] = t;
-    }
-    for (int i = c + 1; i < n; ++i) {
-      double f = G[i + c * n] / G[c + c * n];
-      for (int l = c; l < n; ++l) G[i + l * n] -= f * G[c + l * n];
-      r[i] -= f * r[c];
-    }
-  }
-  for (int i = n - 1; i >= 0; --i) {
-    double s = r[i];
-    for (int l = i + 1; l < n; ++l) s -= G[i + l * n] * r[l];
-    r[i] = s / G[i + i * n];
-  }
-  return 0;
-}
-
-/* One QP solve. w: current iterate; x0: measured state; ulo/uhi (NU); opt = [z_max, eps,
- * reserve, rho, max_iter, tol, reg]; act (NN*NU, in/out: -1 lower, 0 free, +1 upper); lam (NG,
- * in/out, warm start of the general multipliers); dw out (nw); info out = [iterations,
- * ground active count, energy multiplier, reserve multiplier, max |dynamics multiplier|].
- * Returns EMS_OK, EMS_MAX_ITER (input or general active set did not settle), EMS_INFEASIBLE (a
- * hard constraint the free inputs cannot move), EMS_NONFINITE, EMS_FACTORIZATION. */
-int emsqp_solve(void *mm, const double *w, const double *x0, const double *ulo,
-                 const double *uhi, const double *opt, int *act, double *lam, double *dw,
-                 double *info) {
-  Mem *m = (Mem *)mm;
-  const double zmax = opt[0], eps = opt[1], reserve = opt[2], rho = opt[3], tol = opt[5];
-  const int max_iter = (int)opt[4];
-  double dx0[NX], beta[NG], cap[NG];
-  int st[NG]; /* 0 inactive, 1 active (equality), 2 saturated at cap */
-  m->reg = opt[6];
-  for (int i = 0; i < NX; ++i) dx0[i] = x0[i] - w[i];
-  for (int j = 0; j < NN; ++j) {
-    beta[j] = zmax - w[(j + 1) * NZ + IZ];
-    cap[j] = INFINITY;
-  }
-  beta[NN] = eps - m->E_tot;
-  cap[NN] = rho;
-  beta[NN + 1] = w[NN * NZ + ISOC] - reserve;
-  cap[NN + 1] = rho;
-  for (int j = 0; j < NG; ++j) st[j] = lam[j] > 0 ? (lam[j] >= cap[j] ? 2 : 1) : 0;
-  if (!(eps < 1e7)) st[NN] = 0, beta[NN] = INFINITY;
-  if (!(reserve > -1e7)) st[NN + 1] = 0, beta[NN + 1] = INFINITY;
-  int it, status = EMS_MAX_ITER;
-  for (it = 1; it <= max_iter; ++it) {
+/* z(lam) = z_b + sum lam_j Z_j and every candidate's value v_j = a_j' z(lam) */
+static void primal(RMem *m, const double *lam) {
+  memcpy(m->dx, m->dxb, sizeof(m->dx));
+  memcpy(m->du, m->dub, sizeof(m->du));
+  for (int s = 0; s < m->nslot; ++s) {
+    double l = lam[m->owner[s]];
+    if (l == 0) continue;
+    for (int k = 0; k <= NN; ++k)
+      for (int i = 0; i < NX; ++i) m->dx[k][i] += l * m->Zx[s][k][i];
     for (int k = 0; k < NN; ++k)
-      for (int i = 0; i < NU; ++i) {
-        int o = k * NZ + NX + i;
-        m->fv[k][i] = act[k * NU + i] > 0 ? uhi[i] - w[o] : ulo[i] - w[o];
-      }
-    if (factorize(m, act)) return EMS_FACTORIZATION;
-    memcpy(m->gq, m->g, sizeof(m->gq));
-    memcpy(m->gqN, m->gN, sizeof(m->gqN));
-    solve_vec(m, act, (const double(*)[NZ])m->gq, m->gqN, 1, dx0, 1, m->dx, m->du);
-    memcpy(m->dxb, m->dx, sizeof(m->dxb));
-    memcpy(m->dub, m->du, sizeof(m->dub));
-    memset(m->have_Z, 0, sizeof(m->have_Z));
-    double lamv[NG];
-    int settled = 0;
-    for (int inner = 0; inner < 4 * NG; ++inner) {
-      int idx[NG], na = 0;
-      for (int j = 0; j < NG; ++j) {
-        if (st[j] && !m->have_Z[j]) sensitivity(m, act, j);
-        if (st[j] == 1) idx[na++] = j;
-      }
-      /* z_S = z0 + sum_saturated cap Z */
-      double base[NG];
-      for (int a = 0; a < NG; ++a) {
-        double s = gen_dot(m, a, (const double(*)[NX])m->dxb, (const double(*)[NU])m->dub);
-        for (int j = 0; j < NG; ++j)
-          if (st[j] == 2)
-            s += cap[j] * gen_dot(m, a, (const double(*)[NX])m->Zx[j],
-                                  (const double(*)[NU])m->Zu[j]);
-        base[a] = s;
-      }
-      for (int j = 0; j < NG; ++j) lamv[j] = st[j] == 2 ? cap[j] : 0.0;
-      if (na) {
-        double G[NG * NG], r[NG];
-        for (int a = 0; a < na; ++a) {
-          r[a] = beta[idx[a]] - base[idx[a]];
-          for (int b = 0; b < na; ++b)
-            G[a + b * na] = gen_dot(m, idx[a], (const double(*)[NX])m->Zx[idx[b]],
-                                    (const double(*)[NU])m->Zu[idx[b]]);
+      for (int i = 0; i < NU; ++i) m->du[k][i] += l * m->Zu[s][k][i];
+  }
+  for (int j = 0; j < NC; ++j)
+    m->v[j] = m->present[j] ? row_dot(m, j, (const double(*)[NX])m->dx,
+                                      (const double(*)[NU])m->du)
+                            : 0.0;
+}
+
+static double dual_grad(const RMem *m, int j, const double *lam) {
+  double gr = m->beta[j] - m->v[j];
+  if (m->l2[j] > 0 && lam[j] > m->l1[j]) gr += (lam[j] - m->l1[j]) / m->l2[j];
+  return gr;
+}
+
+/* The dual of the rows for the present input active set (see the file's comment). Returns
+ * EMSR_OK, EMSR_MAX_ITER (iteration cap or more rows than slots), EMSR_INFEASIBLE (a hard
+ * row that the free inputs cannot move, or multipliers without bound). */
+static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, int *iters) {
+  for (int j = 0; j < NC; ++j) {
+    if (!m->present[j]) lam[j] = 0;
+    if (lam[j] < 0 || !isfinite(lam[j])) lam[j] = 0;
+    if (m->l2[j] == 0 && lam[j] > m->l1[j]) lam[j] = m->l1[j];
+    if (lam[j] > 0 && !ensure_slot(m, act, j)) lam[j] = 0;
+    m->st[j] = lam[j] == 0 ? 0 : (m->l2[j] == 0 && lam[j] >= m->l1[j] ? 2
+                                  : (m->l2[j] > 0 && lam[j] > m->l1[j] ? 3 : 1));
+  }
+  for (int it = 0; it < o->max_dual_iter; ++it) {
+    ++*iters;
+    primal(m, lam);
+    int F[NA], nf = 0;
+    for (int s = 0; s < m->nslot; ++s) {
+      int j = m->owner[s];
+      if (m->st[j] == 1 || m->st[j] == 3) F[nf++] = j;
+    }
+    double gmax = 0;
+    for (int a = 0; a < nf; ++a) {
+      double gr = dual_grad(m, F[a], lam), tol = o->tol * (1 + fabs(m->beta[F[a]]));
+      if (fabs(gr) / tol > gmax) gmax = fabs(gr) / tol;
+    }
+    if (nf && gmax > 1) { /* Newton step on the free multipliers, then the ratio test */
+      double dmax = 0;
+      for (int a = 0; a < nf; ++a)
+        for (int b = 0; b <= a; ++b) {
+          const int sb = m->slot[F[b]];
+          double gab = -row_dot(m, F[a], (const double(*)[NX])m->Zx[sb],
+                                (const double(*)[NU])m->Zu[sb]);
+          m->G[a + b * NA] = m->G[b + a * NA] = gab;
         }
-        /* a constraint the free inputs cannot move (e.g. energy with every input at a bound)
-         * gives a zero row: a soft one saturates at its cap, a hard one is infeasible */
-        int stuck = -1;
-        for (int a = 0; a < na; ++a)
-          if (fabs(G[a + a * na]) < 1e-14) stuck = idx[a];
-        if (stuck >= 0) {
-          if (!isfinite(cap[stuck])) return EMS_INFEASIBLE;
-          st[stuck] = 2;
+      for (int a = 0; a < nf; ++a) {
+        if (m->st[F[a]] == 3) m->G[a + a * NA] += 1.0 / m->l2[F[a]];
+        dmax = m->G[a + a * NA] > dmax ? m->G[a + a * NA] : dmax;
+      }
+      /* dependent rows make G singular; a relative ridge keeps the step defined (the primal
+       * solution is unique, only the split of the multipliers is not) */
+      for (int a = 0; a < nf; ++a) m->G[a + a * NA] += 1e-13 * dmax + 1e-300;
+      if (chol(m->Lg, m->G, nf, NA)) return EMSR_FACTORIZATION;
+      for (int a = 0; a < nf; ++a) m->dl[a] = -dual_grad(m, F[a], lam);
+      chol_solve(m->Lg, m->dl, nf, NA);
+      double alpha = 1.0;
+      int block = -1, to = 0;
+      for (int a = 0; a < nf; ++a) {
+        int j = F[a];
+        double l = lam[j], dl = m->dl[a], lim = INFINITY;
+        int nt = 0;
+        if (dl < 0 && m->st[j] == 1) lim = l / -dl, nt = 0;
+        else if (dl < 0 && m->st[j] == 3) lim = (l - m->l1[j]) / -dl, nt = 1;
+        else if (dl > 0 && m->st[j] == 1 && m->l1[j] < INFINITY)
+          lim = (m->l1[j] - l) / dl, nt = m->l2[j] > 0 ? 3 : 2;
+        if (lim < alpha) alpha = lim < 0 ? 0 : lim, block = j, to = nt;
+      }
+      for (int a = 0; a < nf; ++a) lam[F[a]] += alpha * m->dl[a];
+      if (block >= 0) { /* it stops at 0 (to 0) or at l1 (the cap, or either side of the kink) */
+        m->st[block] = to;
+        lam[block] = to == 0 ? 0.0 : m->l1[block];
+      }
+      for (int a = 0; a < nf; ++a)
+        if (!(fabs(lam[F[a]]) < 1e30)) return EMSR_INFEASIBLE;
+      continue;
+    }
+    /* stationary on the free set: the most violated bound of the dual enters */
+    int enter = -1;
+    double worst = 1;
+    for (int j = 0; j < NC; ++j) {
+      if (!m->present[j] || m->st[j] == 1 || m->st[j] == 3) continue;
+      double gr = dual_grad(m, j, lam), tol = o->tol * (1 + fabs(m->beta[j]));
+      double score = (m->st[j] == 0 ? -gr : gr) / tol;
+      if (score > worst) worst = score, enter = j;
+    }
+    if (enter < 0) return EMSR_OK;
+    if (!ensure_slot(m, act, enter)) return EMSR_MAX_ITER;
+    {
+      const int s = m->slot[enter];
+      double gjj = -row_dot(m, enter, (const double(*)[NX])m->Zx[s], (const double(*)[NU])m->Zu[s]);
+      /* a row the free inputs cannot move: a soft one goes to its cap, a hard one is
+       * infeasible (threshold relative to |a|^2 / |H|, the row's own scale) */
+      if (!(gjj > 1e-11 * row_norm2(m, enter) / m->hscale)) {
+        if (m->st[enter] == 0 && !(m->l1[enter] < INFINITY)) return EMSR_INFEASIBLE;
+        if (m->st[enter] == 0 && m->l2[enter] == 0) {
+          m->st[enter] = 2, lam[enter] = m->l1[enter];
           continue;
         }
-        if (dense_solve(G, r, na)) return EMS_FACTORIZATION;
-        for (int a = 0; a < na; ++a) lamv[idx[a]] = r[a];
-      }
-      /* constraint values with these multipliers */
-      int change = -1, worst_kind = 0;
-      double worst = 0;
-      for (int a = 0; a < NG; ++a) {
-        double v = base[a] - beta[a];
-        for (int b = 0; b < na; ++b)
-          v += lamv[idx[b]] * gen_dot(m, a, (const double(*)[NX])m->Zx[idx[b]],
-                                      (const double(*)[NU])m->Zu[idx[b]]);
-        double scale = 1e-9 * (1 + fabs(beta[a]));
-        if (st[a] == 0 && v > scale && v > worst) worst = v, change = a, worst_kind = 0;
-        if (st[a] == 2 && v < -scale && -v > worst) worst = -v, change = a, worst_kind = 2;
-      }
-      for (int b = 0; b < na; ++b) {
-        int j = idx[b];
-        if (lamv[j] < 0 && -lamv[j] * 1e3 > worst) worst = -lamv[j] * 1e3, change = j, worst_kind = 1;
-        if (lamv[j] > cap[j] && (lamv[j] - cap[j]) * 1e3 > worst)
-          worst = (lamv[j] - cap[j]) * 1e3, change = j, worst_kind = 3;
-      }
-      if (change < 0) {
-        settled = 1;
-        break;
-      }
-      if (worst_kind == 0 || worst_kind == 2) st[change] = 1; /* add / release to equality */
-      else if (worst_kind == 1) st[change] = 0;                /* negative multiplier: drop */
-      else st[change] = 2;                                     /* above the cap: saturate */
-    }
-    if (!settled) return EMS_MAX_ITER;
-    for (int j = 0; j < NG; ++j) lam[j] = lamv[j];
-    /* final pass with the multipliers in the gradient, then the input multipliers */
-    memcpy(m->gq, m->g, sizeof(m->gq));
-    memcpy(m->gqN, m->gN, sizeof(m->gqN));
-    for (int j = 0; j < NG; ++j)
-      if (lamv[j] != 0) gen_add(m, j, lamv[j]);
-    solve_vec(m, act, (const double(*)[NZ])m->gq, m->gqN, 1, dx0, 1, m->dx, m->du);
-    /* input active-set update (primal-dual active set); after 8 sweeps change only the most
-     * violated entry per iteration, which breaks the cycles full PDAS can fall into */
-    int changed = 0, best = -1, best_new = 0;
-    double best_score = 0;
-    for (int k = 0; k < NN; ++k) {
-      const double *Mk = m->M[k], *Nk = m->Nx[k];
-      for (int i = 0; i < NU; ++i) {
-        double mu = -m->m[k][i];
-        for (int l = 0; l < NU; ++l) mu -= Mk[i + l * NU] * m->du[k][l];
-        for (int l = 0; l < NX; ++l) mu -= Nk[i + l * NU] * m->dx[k][l];
-        int o = k * NZ + NX + i, *a = act + k * NU + i;
-        double lo = ulo[i] - w[o], hi = uhi[i] - w[o], d = m->du[k][i];
-        int old = *a, nw = old;
-        double score = 0;
-        if (old == 0) {
-          if (d > hi + tol) nw = 1, score = d - hi;
-          else if (d < lo - tol) nw = -1, score = lo - d;
-        } else if (old > 0 && mu < -tol) {
-          nw = 0, score = -mu;
-        } else if (old < 0 && mu > tol) {
-          nw = 0, score = mu;
-        }
-        if (nw != old) {
-          ++changed;
-          if (it <= 8) *a = nw;
-          else if (score > best_score) best_score = score, best = k * NU + i, best_new = nw;
-        }
       }
     }
-    if (it > 8 && best >= 0) act[best] = best_new;
-    if (!changed) {
-      status = EMS_OK;
+    if (m->st[enter] == 0) m->st[enter] = m->l2[enter] > 0 && m->l1[enter] == 0 ? 3 : 1;
+    else m->st[enter] = 1; /* leaves the L1 cap */
+  }
+  return EMSR_MAX_ITER;
+}
+
+static void write_failure(RMem *m, emsr_sol *s, double *info, int outer, int dual) {
+  memset(s->dw, 0, sizeof(double) * NWV);
+  for (int j = 0; j < NC; ++j) s->slack[j] = 0;
+  (void)m;
+  info[0] = outer, info[1] = dual, info[2] = 0, info[3] = 0, info[4] = NAN, info[5] = 0;
+}
+
+static double objective(const RMem *m, const emsr_sol *s) {
+  const emsr_data *d = m->d;
+  double J = 0, z[NZ];
+  for (int k = 0; k < NN; ++k) {
+    const double *H = d->H + k * NZ * NZ;
+    for (int i = 0; i < NX; ++i) z[i] = m->dx[k][i];
+    for (int i = 0; i < NU; ++i) z[NX + i] = m->du[k][i];
+    for (int j = 0; j < NZ; ++j) {
+      double t = 0;
+      for (int i = 0; i < NZ; ++i) t += H[i + j * NZ] * z[i];
+      J += 0.5 * z[j] * t + d->g[k * NZ + j] * z[j];
+    }
+  }
+  for (int j = 0; j < NX; ++j) {
+    double t = 0;
+    for (int i = 0; i < NX; ++i) t += d->HN[i + j * NX] * m->dx[NN][i];
+    J += 0.5 * m->dx[NN][j] * t + d->gN[j] * m->dx[NN][j];
+  }
+  for (int j = 0; j < NC; ++j)
+    if (s->slack[j] > 0) J += m->l1[j] * s->slack[j] + 0.5 * m->l2[j] * s->slack[j] * s->slack[j];
+  return J;
+}
+
+static int r_finite(const double *v, size_t n) {
+  for (size_t i = 0; i < n; ++i)
+    if (!isfinite(v[i])) return 0;
+  return 1;
+}
+
+static int data_finite(const emsr_data *d) {
+  if (!r_finite(d->A, NN * NX * NX) || !r_finite(d->B, NN * NX * NU) ||
+      !r_finite(d->b, NN * NX) || !r_finite(d->H, NN * NZ * NZ) ||
+      !r_finite(d->g, NN * NZ) || !r_finite(d->HN, NX * NX) || !r_finite(d->gN, NX) ||
+      !r_finite(d->x0, NX) || !r_finite(d->C, (NN + 1) * QR * NZ) ||
+      !r_finite(d->Cc, QC * NWV))
+    return 0;
+  const double *bs[] = {d->xlo, d->xhi, d->ulo, d->uhi, d->rlo, d->rhi, d->clo, d->chi};
+  const size_t ns[] = {(NN + 1) * NX, (NN + 1) * NX, NN * NU, NN * NU, (NN + 1) * QR,
+                       (NN + 1) * QR, QC, QC};
+  for (int a = 0; a < 8; ++a)
+    for (size_t i = 0; i < ns[a]; ++i)
+      if (isnan(bs[a][i])) return 0;
+  return 1;
+}
+
+/* factorisation, base pass, dual, final pass for the present input active set */
+static int pass(RMem *m, emsr_sol *s, const emsr_opts *o, int *dual) {
+  const emsr_data *d = m->d;
+  for (int k = 0; k < NN; ++k)
+    for (int i = 0; i < NU; ++i) {
+      int a = s->act[k * NU + i];
+      m->fv[k][i] = a > 0 ? d->uhi[k * NU + i] : (a < 0 ? d->ulo[k * NU + i] : 0.0);
+    }
+  if (factorize(m, s->act)) return EMSR_FACTORIZATION;
+  memcpy(m->gq, d->g, sizeof(m->gq));
+  memcpy(m->gqN, d->gN, sizeof(m->gqN));
+  solve_vec(m, s->act, 1, m->dxb, m->dub);
+  m->nslot = 0;
+  for (int j = 0; j < NC; ++j) m->slot[j] = -1;
+  int ds = solve_dual(m, s->act, s->lam, o, dual);
+  if (ds) return ds;
+  /* the final pass with the multipliers in the gradient: the input multipliers */
+  memcpy(m->gq, d->g, sizeof(m->gq));
+  memcpy(m->gqN, d->gN, sizeof(m->gqN));
+  for (int j = 0; j < NC; ++j)
+    if (s->lam[j] != 0) row_add(m, j, s->lam[j]);
+  solve_vec(m, s->act, 1, m->dx, m->du);
+  return EMSR_OK;
+}
+
+/* multiplier of the input bounds -(grad of the reduced cost) at the last pass (k, i) */
+static double input_mu(const RMem *m, int k, int i) {
+  const double *Mk = m->M[k], *Nk = m->Nx[k];
+  double mu = -m->m[k][i];
+  for (int l = 0; l < NU; ++l) mu -= Mk[i + l * NU] * m->du[k][l];
+  for (int l = 0; l < NX; ++l) mu -= Nk[i + l * NU] * m->dx[k][l];
+  return mu;
+}
+
+/* PDAS update of the input active set; the number of changes (0: settled) */
+static int pdas_update(RMem *m, emsr_sol *s, const emsr_opts *o) {
+  const emsr_data *d = m->d;
+  int changed = 0;
+  for (int k = 0; k < NN; ++k)
+    for (int i = 0; i < NU; ++i) {
+      double mu = input_mu(m, k, i);
+      int *a = s->act + k * NU + i;
+      double lo = d->ulo[k * NU + i], hi = d->uhi[k * NU + i], u = m->du[k][i];
+      double tl = o->tol * (1 + fabs(lo)), th = o->tol * (1 + fabs(hi));
+      double tm = o->tol * (1 + fabs(m->m[k][i]));
+      int nw = *a;
+      if (*a == 0) {
+        if (!absent(hi) && u > hi + th) nw = 1;
+        else if (!absent(lo) && u < lo - tl) nw = -1;
+      } else if ((*a > 0 && mu < -tm) || (*a < 0 && mu > tm)) {
+        nw = 0;
+      }
+      changed += nw != *a;
+      *a = nw;
+    }
+  return changed;
+}
+
+/* the input bounds as rows of the dual, started from the PDAS multipliers; all inputs free */
+static void input_rows(RMem *m, emsr_sol *s) {
+  const emsr_data *d = m->d;
+  for (int k = 0; k < NN; ++k)
+    for (int i = 0; i < NU; ++i) {
+      int j = emsr_row_index(3, k, i, 0), *a = s->act + k * NU + i;
+      double lo = d->ulo[k * NU + i], hi = d->uhi[k * NU + i], mu = input_mu(m, k, i);
+      m->present[j] = !absent(hi), m->beta[j] = hi;
+      m->present[j + 1] = !absent(lo), m->beta[j + 1] = -lo;
+      s->lam[j] = *a > 0 && mu < 0 ? -mu : 0.0;
+      s->lam[j + 1] = *a < 0 && mu > 0 ? mu : 0.0;
+      *a = 0;
+    }
+}
+
+int emsr_solve(void *mem, const emsr_data *d, const emsr_opts *o, emsr_sol *s, double *info) {
+  RMem *m = (RMem *)mem;
+  int outer = 0, dual = 0, nfact = 0, status = EMSR_MAX_ITER;
+  m->d = d;
+  m->reg = o->reg;
+  info[6] = 0;
+  if (!data_finite(d) || !r_finite(s->lam, NC)) {
+    write_failure(m, s, info, 0, 0);
+    return EMSR_NONFINITE;
+  }
+  int rs = setup_rows(m);
+  for (int k = 0; k < NN; ++k)
+    for (int i = 0; i < NU; ++i) {
+      double lo = d->ulo[k * NU + i], hi = d->uhi[k * NU + i];
+      if (!absent(lo) && !absent(hi) && lo > hi) rs = EMSR_INFEASIBLE;
+      int *a = s->act + k * NU + i; /* an absent side cannot be active */
+      if ((*a > 0 && absent(hi)) || (*a < 0 && absent(lo))) *a = 0;
+    }
+  if (rs) {
+    write_failure(m, s, info, 0, 0);
+    return rs;
+  }
+  m->hscale = 0;
+  for (int k = 0; k < NN; ++k)
+    for (int i = 0; i < NZ; ++i) {
+      double h = fabs(d->H[k * NZ * NZ + i + i * NZ]);
+      m->hscale = h > m->hscale ? h : m->hscale;
+    }
+  m->hscale = m->hscale + o->reg > 1e-300 ? m->hscale + o->reg : 1.0;
+  int sweeps = o->max_iter < PDAS_SWEEPS ? o->max_iter : PDAS_SWEEPS;
+  for (outer = 1; outer <= sweeps + (o->max_iter > sweeps); ++outer) {
+    int dual_inputs = outer > sweeps; /* the PDAS did not settle: the inputs go to the dual */
+    if (dual_inputs) input_rows(m, s);
+    ++nfact;
+    int ps = pass(m, s, o, &dual);
+    if (ps) {
+      status = ps;
+      break;
+    }
+    if (dual_inputs) { /* exact: the active set of the inputs is read off their multipliers */
+      for (int k = 0; k < NN; ++k)
+        for (int i = 0; i < NU; ++i) {
+          int j = emsr_row_index(3, k, i, 0);
+          s->act[k * NU + i] = s->lam[j] > 0 ? 1 : (s->lam[j + 1] > 0 ? -1 : 0);
+        }
+      status = EMSR_OK;
+      break;
+    }
+    if (!pdas_update(m, s, o)) {
+      status = EMSR_OK;
       break;
     }
   }
-  int nground = 0;
-  for (int j = 0; j < NN; ++j) nground += lam[j] > 0;
-  for (int k = 0; k <= NN; ++k) {
-    for (int i = 0; i < NX; ++i) dw[k * NZ + i] = m->dx[k][i];
-    if (k < NN)
-      for (int i = 0; i < NU; ++i) dw[k * NZ + NX + i] = m->du[k][i];
+  if (outer > o->max_iter) outer = o->max_iter;
+  info[6] = nfact;
+  if (status != EMSR_OK) {
+    write_failure(m, s, info, outer, dual);
+    info[6] = nfact;
+    return status;
   }
-  for (int i = 0; i < NN * NZ + NX; ++i)
-    if (!isfinite(dw[i])) return EMS_NONFINITE;
-  double lmax = 0; /* largest dynamics multiplier lambda_k = P_k dx_k + p_k (merit weight) */
+  for (int k = 0; k <= NN; ++k) {
+    for (int i = 0; i < NX; ++i) s->dw[k * NZ + i] = m->dx[k][i];
+    if (k < NN)
+      for (int i = 0; i < NU; ++i) s->dw[k * NZ + NX + i] = m->du[k][i];
+  }
+  if (!r_finite(s->dw, NWV)) {
+    write_failure(m, s, info, outer, dual);
+    info[6] = nfact;
+    return EMSR_NONFINITE;
+  }
+  double smax = 0;
+  int nact = 0;
+  for (int j = 0; j < NC; ++j) {
+    double sl = 0;
+    if (m->present[j] && m->l1[j] < INFINITY && s->lam[j] >= m->l1[j]) {
+      /* row values of the final pass (the same z to rounding as the dual's) */
+      double v = row_dot(m, j, (const double(*)[NX])m->dx, (const double(*)[NU])m->du);
+      sl = v - m->beta[j] > 0 ? v - m->beta[j] : 0.0;
+    }
+    s->slack[j] = sl;
+    smax = sl > smax ? sl : smax;
+    nact += s->lam[j] > 0;
+  }
+  double lmax = 0;
   for (int k = 1; k <= NN; ++k)
     for (int i = 0; i < NX; ++i) {
-      double s = m->p[k][i];
-      for (int l = 0; l < NX; ++l) s += m->P[k][i + l * NX] * m->dx[k][l];
-      m->lamd[k - 1][i] = s;
-      if (fabs(s) > lmax) lmax = fabs(s);
+      double t = m->p[k][i];
+      for (int l = 0; l < NX; ++l) t += m->P[k][i + l * NX] * m->dx[k][l];
+      m->lamd[k - 1][i] = t;
+      lmax = fabs(t) > lmax ? fabs(t) : lmax;
     }
-  info[4] = lmax;
-  info[0] = it > max_iter ? max_iter : it;
-  info[1] = nground;
-  info[2] = lam[NN];
-  info[3] = lam[NN + 1];
-  return status;
+  info[0] = outer, info[1] = dual, info[2] = nact, info[3] = lmax;
+  info[4] = objective(m, s), info[5] = smax;
+  return EMSR_OK;
 }
 
-/* Dynamics multipliers lambda_1..lambda_N of the last QP (NX x NN, column k = lambda_{k+1}). */
-void emsqp_costates(void *mm, double *out) {
-  Mem *m = (Mem *)mm;
+void emsr_costates(const void *mem, double *out) {
+  const RMem *m = (const RMem *)mem;
   memcpy(out, m->lamd, sizeof(m->lamd));
-}
-
-/* Add the curvature of the dynamics sum_i lambda_i d2F_i (NZ x NZ x NN, column-major blocks)
- * to the stage Hessians of the prepared linearisation: exact-Hessian SQP steps. */
-void emsqp_add_hessian(void *mm, const double *Hadd) {
-  Mem *m = (Mem *)mm;
-  for (int k = 0; k < NN; ++k)
-    for (int i = 0; i < NZ * NZ; ++i) m->H[k][i] += Hadd[k * NZ * NZ + i];
 }

@@ -3,11 +3,9 @@
  * with its line search, the fallback input, status codes and timings. The QP is reached only
  * through energympc_qp.h. The same code runs on the vehicle (energympc export-c) and under
  * energympc's Python controller (ctypes binding, energympc/solvers/embedded.py). */
-#define _POSIX_C_SOURCE 199309L /* clock_gettime in strict C99 */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
-#include <time.h>
 
 #include "energympc_nmpc.h"
 #include "energympc_qp.h"
@@ -17,7 +15,6 @@
 #define NZ (EMS_NX + EMS_NU)
 #define NN EMS_N
 #define NWV EMS_NW
-#define BIG 1e8 /* |bounds| >= BIG stand for none (energympc.ocp.BIG) */
 
 struct ems_nmpc {
   double P[EMS_NP];
@@ -26,13 +23,13 @@ struct ems_nmpc {
   double w0[NWV];             /* line search base point */
   double plan[NWV];           /* the stored plan (last successful step) */
   double ulo[NU], uhi[NU], u_init[NU], u0[NU];
-  double opt[7];              /* QP options: z_max, eps, reserve, rho, max_iter, tol, reg */
-  double z_max, eps, reserve; /* as set (the QP sees eps/reserve mapped to +-1e300 if none) */
+  double opt[EMS_QP_NOPT];    /* QP options (EMS_QO_* of energympc_qp.h) */
   double out[3];              /* [J, energy used, ||defects||_1] at the last linearisation */
-  double qpinfo[5];
+  double qpinfo[EMS_QP_NINFO];
   int act[NN * NU], act_plan[NN * NU];
   double lam[EMS_NG], lam_plan[EMS_NG];
-  double t_now, t_plan, sqp_tol;
+  double t_now, t_plan, sqp_tol, max_plan_age;
+  double (*clock_ms)(void); /* the time hook (ems_set_clock); NULL: no timings */
   int have_plan, cold, prepared, prep_status, cold_iterations;
   ems_info info;
   /* work of the generated ems_cost_terms */
@@ -44,12 +41,6 @@ struct ems_nmpc {
   void *own; /* the block, if ems_create allocated it */
 };
 
-static double now_ms(void) {
-  struct timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return 1e3 * (double)ts.tv_sec + 1e-6 * (double)ts.tv_nsec;
-}
-
 static size_t head_size(void) { /* the struct, rounded up to 64 bytes */
   return (sizeof(struct ems_nmpc) + 63) / 64 * 64;
 }
@@ -59,11 +50,7 @@ size_t ems_workspace_size(void) {
   return q ? head_size() + q : 0;
 }
 
-static void qp_limits(ems_nmpc *m) {
-  m->opt[0] = m->z_max;
-  m->opt[1] = m->eps < BIG ? m->eps : 1e300;
-  m->opt[2] = m->reserve > -BIG ? m->reserve : -1e300;
-}
+static double now_ms(const ems_nmpc *m) { return m->clock_ms ? m->clock_ms() : 0.0; }
 
 ems_nmpc *ems_init(void *buffer, size_t size) {
   size_t need = ems_workspace_size();
@@ -73,10 +60,11 @@ ems_nmpc *ems_init(void *buffer, size_t size) {
   m->qp = emsqp_init((char *)buffer + head_size());
   if (!m->qp) return 0;
   for (int i = 0; i < NU; ++i) m->ulo[i] = -1.0, m->uhi[i] = 1.0;
-  m->z_max = 0.0, m->eps = INFINITY, m->reserve = -INFINITY;
-  qp_limits(m);
-  m->opt[3] = 1e4, m->opt[4] = 100, m->opt[5] = 1e-9, m->opt[6] = 1e-8;
-  m->cold_iterations = 50, m->sqp_tol = 1e-6;
+  m->opt[EMS_QO_ZMAX] = 0.0, m->opt[EMS_QO_EPS] = INFINITY, m->opt[EMS_QO_RESERVE] = -INFINITY;
+  m->opt[EMS_QO_RHO] = 1e4, m->opt[EMS_QO_MAX_ITER] = 100, m->opt[EMS_QO_TOL] = 1e-9;
+  m->opt[EMS_QO_REG] = 1e-8, m->opt[EMS_QO_VMIN] = -INFINITY, m->opt[EMS_QO_IMAX] = INFINITY;
+  m->opt[EMS_QO_BATT_L1] = 1e4, m->opt[EMS_QO_BATT_L2] = 1e4;
+  m->cold_iterations = 50, m->sqp_tol = 1e-6, m->max_plan_age = INFINITY;
   m->P[EMS_P_H] = 2.0 / NN;
   m->P[EMS_P_RHO] = 1e4;
   m->P[EMS_P_REG] = 1e-8;
@@ -117,9 +105,9 @@ static int all_finite(const double *v, int n) {
 /* P[offset, offset + n) changed: the QP's copies of RHO and REG follow it when they are in it
  * (REG floored at 1e-12 as energympc's Python side does) */
 static void params_changed(ems_nmpc *m, int offset, int n) {
-  if (offset <= EMS_P_RHO && EMS_P_RHO < offset + n) m->opt[3] = m->P[EMS_P_RHO];
+  if (offset <= EMS_P_RHO && EMS_P_RHO < offset + n) m->opt[EMS_QO_RHO] = m->P[EMS_P_RHO];
   if (offset <= EMS_P_REG && EMS_P_REG < offset + n)
-    m->opt[6] = m->P[EMS_P_REG] > 1e-12 ? m->P[EMS_P_REG] : 1e-12;
+    m->opt[EMS_QO_REG] = m->P[EMS_P_REG] > 1e-12 ? m->P[EMS_P_REG] : 1e-12;
   m->prepared = 0;
 }
 
@@ -175,10 +163,27 @@ int ems_set_input_bounds(ems_nmpc *m, const double *lo, const double *hi) {
 
 int ems_set_limits(ems_nmpc *m, double z_max, double energy_eps, double soc_reserve) {
   if (!isfinite(z_max) || isnan(energy_eps) || isnan(soc_reserve)) return EMS_BAD_INPUT;
-  m->z_max = z_max, m->eps = energy_eps, m->reserve = soc_reserve;
-  qp_limits(m);
+  m->opt[EMS_QO_ZMAX] = z_max, m->opt[EMS_QO_EPS] = energy_eps;
+  m->opt[EMS_QO_RESERVE] = soc_reserve;
   return EMS_OK;
 }
+
+int ems_set_battery_limits(ems_nmpc *m, double v_min_cell, double i_max, double l1, double l2) {
+  if (isnan(v_min_cell) || isnan(i_max) || !(l1 >= 0) || !isfinite(l1) || !(l2 >= 0) ||
+      !isfinite(l2))
+    return EMS_BAD_INPUT;
+  m->opt[EMS_QO_VMIN] = v_min_cell, m->opt[EMS_QO_IMAX] = i_max;
+  m->opt[EMS_QO_BATT_L1] = l1, m->opt[EMS_QO_BATT_L2] = l2;
+  return EMS_OK;
+}
+
+int ems_set_max_plan_age(ems_nmpc *m, double age_s) {
+  if (!(age_s > 0)) return EMS_BAD_INPUT;
+  m->max_plan_age = age_s;
+  return EMS_OK;
+}
+
+void ems_set_clock(ems_nmpc *m, double (*clock_ms)(void)) { m->clock_ms = clock_ms; }
 
 int ems_set_initial_input(ems_nmpc *m, const double *u) {
   if (!all_finite(u, NU)) return EMS_BAD_INPUT;
@@ -194,7 +199,7 @@ int ems_set_options(ems_nmpc *m, int cold_iterations, double tol) {
 
 int ems_set_qp_options(ems_nmpc *m, int max_iter, double tol, double reg) {
   if (max_iter < 1 || !(tol > 0) || isnan(reg)) return EMS_BAD_INPUT;
-  m->opt[4] = max_iter, m->opt[5] = tol, m->opt[6] = reg;
+  m->opt[EMS_QO_MAX_ITER] = max_iter, m->opt[EMS_QO_TOL] = tol, m->opt[EMS_QO_REG] = reg;
   return EMS_OK;
 }
 
@@ -226,22 +231,18 @@ static void shift_plan(ems_nmpc *m, double t) {
   }
 }
 
-/* Input active set and ground multipliers moved by round(elapsed / h) nodes (the tail repeats
- * the last stage; the energy and reserve multipliers are kept). */
+/* Input active set and row multipliers moved by round(elapsed / h) nodes (the input tail
+ * repeats the last stage; the horizon-coupling multipliers are kept). */
 static void shift_active(ems_nmpc *m, double t) {
   memcpy(m->act, m->act_plan, sizeof(m->act));
   memcpy(m->lam, m->lam_plan, sizeof(m->lam));
   double r = nearbyint((t - m->t_plan) / m->P[EMS_P_H]); /* half to even, as Python's round */
   if (!(r > 0)) return;
   int s = r < NN ? (int)r : NN;
-  for (int k = 0; k < NN - s; ++k) {
-    memcpy(m->act + k * NU, m->act + (k + s) * NU, sizeof(int) * NU);
-    m->lam[k] = m->lam[k + s];
-  }
-  for (int k = NN - s; k < NN; ++k) {
+  for (int k = 0; k < NN - s; ++k) memcpy(m->act + k * NU, m->act + (k + s) * NU, sizeof(int) * NU);
+  for (int k = NN - s; k < NN; ++k)
     for (int i = 0; i < NU; ++i) m->act[k * NU + i] = s < NN ? m->act_plan[(NN - 1) * NU + i] : 0;
-    m->lam[k] = 0.0;
-  }
+  emsqp_shift_duals(m->lam, s);
 }
 
 static void cold_guess(ems_nmpc *m) {
@@ -257,7 +258,7 @@ static void cold_guess(ems_nmpc *m) {
  * input if there is no plan or it is not finite), clipped */
 static void fallback_u0(ems_nmpc *m) {
   const double *u = m->u_init;
-  if (m->have_plan) {
+  if (m->have_plan && m->t_now - m->t_plan <= m->max_plan_age) {
     double r = (m->t_now - m->t_plan) / m->P[EMS_P_H];
     r = r > 0 ? r : 0;
     r = r < NN - 1 ? r : NN - 1;
@@ -269,8 +270,9 @@ static void fallback_u0(ems_nmpc *m) {
 
 /* ---- the real-time iteration ------------------------------------------------------------- */
 int ems_prepare(ems_nmpc *m, double t) {
-  double t0 = now_ms();
+  double t0 = now_ms(m);
   m->t_now = t;
+  if (m->have_plan && !(t - m->t_plan <= m->max_plan_age)) m->have_plan = 0; /* too old */
   m->cold = !m->have_plan;
   if (m->cold) {
     cold_guess(m);
@@ -282,18 +284,15 @@ int ems_prepare(ems_nmpc *m, double t) {
   if (!all_finite(m->w, NWV)) m->prep_status = EMS_NONFINITE;
   if (m->prep_status == EMS_OK) m->prep_status = emsqp_linearize(m->qp, m->w, m->P, m->out);
   m->prepared = 1;
-  m->info.prep_ms = now_ms() - t0;
+  m->info.prep_ms = now_ms(m) - t0;
   m->info.feedback_ms = 0;
   m->info.cold_start = m->cold;
   return m->prep_status;
 }
 
 static double merit(const ems_nmpc *m, double sigma) {
-  /* J + sigma ||defects||_1 + rho (max(0, E - eps) + max(0, reserve - soc_N)) */
-  double eps = m->eps < BIG ? m->eps : BIG, res = m->reserve > -BIG ? m->reserve : -BIG;
-  double soc_n = m->w[NN * NZ + EMS_ISOC], pe = m->out[1] - eps, pr = res - soc_n;
-  double pen = m->opt[3] * ((pe > 0 ? pe : 0.0) + (pr > 0 ? pr : 0.0));
-  return m->out[0] + sigma * m->out[2] + pen;
+  /* J + sigma ||defects||_1 + the soft rows' penalty (energy, reserve, voltage, current) */
+  return m->out[0] + sigma * m->out[2] + emsqp_penalty(m->qp, m->w, m->opt);
 }
 
 static double max_abs(const double *v, int n) {
@@ -302,13 +301,24 @@ static double max_abs(const double *v, int n) {
   return s;
 }
 
+static void qp_info(ems_nmpc *m) {
+  m->info.qp_iterations += (int)m->qpinfo[EMS_QI_ITER];
+  m->info.qp_dual_iterations += (int)m->qpinfo[EMS_QI_DUAL];
+  m->info.factorizations += (int)m->qpinfo[EMS_QI_FACT];
+  m->info.slack_v = m->qpinfo[EMS_QI_SLACK_V];
+  m->info.slack_i = m->qpinfo[EMS_QI_SLACK_I];
+  m->info.slack_e = m->qpinfo[EMS_QI_SLACK_E];
+  m->info.slack_r = m->qpinfo[EMS_QI_SLACK_R];
+  m->info.v_cell_plan = m->qpinfo[EMS_QI_VMIN_PLAN];
+}
+
 /* Gauss-Newton SQP from the cold guess: backtracking on the L1 merit function (non-increase;
  * a relative Armijo margin stalls at the rounding level near the optimum), sigma grown to
- * 1.5 max |lambda|; stops when the full step is below tol (then takes it). */
+ * 1.5 max |lambda|; stops when the full step is below tol (then takes it). A QP failure stops
+ * it with the QP's status; 16 halvings without a non-increase stop it with EMS_LINE_SEARCH. */
 static int cold_sqp(ems_nmpc *m, double *prep_ms) {
   int status = EMS_MAX_ITER, bad = m->prep_status != EMS_OK, it;
   double sigma = 1.0;
-  m->info.qp_iterations = 0;
   for (it = 1; it <= m->cold_iterations; ++it) {
     if (bad) {
       status = EMS_NONFINITE;
@@ -316,7 +326,7 @@ static int cold_sqp(ems_nmpc *m, double *prep_ms) {
     }
     int flag = emsqp_solve(m->qp, m->w, m->x, m->ulo, m->uhi, m->opt, m->act, m->lam, m->dw,
                            m->qpinfo);
-    m->info.qp_iterations += (int)m->qpinfo[0];
+    qp_info(m);
     m->info.qp_status = flag;
     if (flag) {
       status = flag;
@@ -326,36 +336,55 @@ static int cold_sqp(ems_nmpc *m, double *prep_ms) {
     m->info.step = step;
     if (step < m->sqp_tol) {
       for (int i = 0; i < NWV; ++i) m->w[i] += m->dw[i];
-      double t0 = now_ms();
+      double t0 = now_ms(m);
       bad = emsqp_linearize(m->qp, m->w, m->P, m->out) != EMS_OK;
-      *prep_ms += now_ms() - t0;
-      status = EMS_OK;
+      *prep_ms += now_ms(m) - t0;
+      status = bad ? EMS_NONFINITE : EMS_OK;
       break;
     }
-    if (1.5 * m->qpinfo[4] > sigma) sigma = 1.5 * m->qpinfo[4];
-    double t0 = now_ms();
+    if (1.5 * m->qpinfo[EMS_QI_LAM_DYN] > sigma) sigma = 1.5 * m->qpinfo[EMS_QI_LAM_DYN];
+    double t0 = now_ms(m);
     memcpy(m->w0, m->w, sizeof(m->w0));
     double phi0 = merit(m, sigma), alpha = 1.0;
+    int accepted = 0;
     for (int ls = 0; ls < 16; ++ls) {
       for (int i = 0; i < NWV; ++i) m->w[i] = m->w0[i] + alpha * m->dw[i];
       bad = emsqp_linearize(m->qp, m->w, m->P, m->out) != EMS_OK;
-      if (!bad && merit(m, sigma) <= phi0 + 1e-13 * fabs(phi0)) break;
+      if (!bad && merit(m, sigma) <= phi0 + 1e-13 * fabs(phi0)) {
+        accepted = 1;
+        break;
+      }
       alpha *= 0.5;
     }
-    *prep_ms += now_ms() - t0;
+    *prep_ms += now_ms(m) - t0;
+    if (!accepted) { /* back to the last accepted iterate, and say so */
+      memcpy(m->w, m->w0, sizeof(m->w0));
+      bad = emsqp_linearize(m->qp, m->w, m->P, m->out) != EMS_OK;
+      status = EMS_LINE_SEARCH;
+      break;
+    }
   }
   m->info.iterations = it > m->cold_iterations ? m->cold_iterations : it;
   return status;
 }
 
+/* The fly/do-not-fly policy (the one place it is written): a converged step, or a cold start
+ * that reached its SQP iteration cap with every QP converged and every line search accepted;
+ * never a failed QP, a failed line search or a non-finite plan. */
+static int flyable(const ems_nmpc *m, int status) {
+  return status == EMS_OK || (status == EMS_MAX_ITER && m->cold);
+}
+
 int ems_feedback(ems_nmpc *m) {
-  double t0 = now_ms(), extra_prep = 0;
+  double t0 = now_ms(m), extra_prep = 0;
   int status;
   if (!m->prepared) return EMS_BAD_INPUT; /* ems_prepare first */
   m->prepared = 0;
   m->info.qp_status = EMS_OK;
   m->info.iterations = 0;
-  m->info.qp_iterations = 0;
+  m->info.qp_iterations = m->info.qp_dual_iterations = m->info.factorizations = 0;
+  m->info.slack_v = m->info.slack_i = m->info.slack_e = m->info.slack_r = 0;
+  m->info.v_cell_plan = NAN;
   if (!all_finite(m->x, NX)) {
     status = EMS_NONFINITE;
   } else if (m->cold) {
@@ -365,17 +394,17 @@ int ems_feedback(ems_nmpc *m) {
   } else { /* one real-time iteration: the full Gauss-Newton step */
     status = emsqp_solve(m->qp, m->w, m->x, m->ulo, m->uhi, m->opt, m->act, m->lam, m->dw,
                          m->qpinfo);
+    qp_info(m);
     m->info.qp_status = status;
     m->info.iterations = 1;
-    m->info.qp_iterations = (int)m->qpinfo[0];
     if (status == EMS_OK) {
       for (int i = 0; i < NWV; ++i) m->w[i] += m->dw[i];
       m->info.step = max_abs(m->dw, NWV);
     }
   }
-  int usable = status == EMS_OK || (status == EMS_MAX_ITER && m->cold);
-  if (usable && !all_finite(m->w, NWV)) status = EMS_NONFINITE, usable = 0;
-  if (usable) {
+  int fly = flyable(m, status);
+  if (fly && !all_finite(m->w, NWV)) status = EMS_NONFINITE, fly = 0;
+  if (fly) {
     memcpy(m->plan, m->w, sizeof(m->plan));
     memcpy(m->act_plan, m->act, sizeof(m->act));
     memcpy(m->lam_plan, m->lam, sizeof(m->lam));
@@ -386,12 +415,14 @@ int ems_feedback(ems_nmpc *m) {
     fallback_u0(m);
   }
   m->info.status = status;
+  m->info.fly = fly;
   m->info.cost = m->out[0];
   m->info.energy = m->out[1];
-  m->info.plan_valid = m->have_plan;
+  m->info.plan_valid = m->have_plan && m->t_now - m->t_plan <= m->max_plan_age;
   m->info.t_plan = m->t_plan;
+  m->info.plan_age_s = m->have_plan ? m->t_now - m->t_plan : INFINITY;
   m->info.prep_ms += extra_prep;
-  m->info.feedback_ms = now_ms() - t0 - extra_prep;
+  m->info.feedback_ms = now_ms(m) - t0 - extra_prep;
   return status;
 }
 
@@ -407,6 +438,9 @@ int ems_step_measured(ems_nmpc *m, double t, const double *x, const double *xref
     m->prepared = 0;
     fallback_u0(m);
     m->info.status = EMS_BAD_INPUT;
+    m->info.fly = 0;
+    m->info.plan_valid = m->have_plan && t - m->t_plan <= m->max_plan_age;
+    m->info.plan_age_s = m->have_plan ? t - m->t_plan : INFINITY;
     return EMS_BAD_INPUT;
   }
   return ems_step(m, t);
