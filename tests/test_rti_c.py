@@ -119,6 +119,37 @@ def test_status_max_iter_of_a_cold_start_is_flown_and_said(case):
     assert info["solver_status"] == "ok" and info["cold_start"] is False
 
 
+def test_a_cold_start_whose_qp_failed_is_never_flown(case):
+    """QP max_iter 1 on the cold start: its QP does not settle (qp_max_iter, its own code, not
+    the SQP's max_iter), the C says do not fly, the hover input comes out, and Python agrees."""
+    x0, ref, cfg, _ = case
+    ctrl = _ctrl(case)
+    ctrl.sync_c()
+    S = ctrl.solver
+    assert S.lib.ems_set_qp_options(S.mem, 1, 1e-9, 1e-8) == 0
+    u, info = ctrl.step(0.0, x0, ref)
+    assert info["solver_status"] == "qp_max_iter" and info["qp_status"] == "qp_max_iter"
+    assert S.info.fly == 0 and info["ok"] is False and info["cold_start"] is True
+    assert np.allclose(u, ctrl._hover_u()) and S.info.plan_valid == 0
+
+
+def test_a_plan_older_than_its_age_limit_is_not_the_fallback(case):
+    x0, ref, cfg, _ = case
+    ctrl = _ctrl(case, max_plan_age_s=0.05)
+    _, info = ctrl.step(0.0, x0, ref)
+    assert info["ok"]
+    bad = x0.copy()
+    bad[0] = np.nan
+    S = ctrl.solver
+    plan_u = ctrl.ocp.unpack(S.plan)[1]
+    u, info = ctrl.step(0.04, bad, ref)  # young enough: the plan's input for t
+    assert info["ok"] is False and S.info.plan_valid == 1
+    assert np.allclose(u, np.clip(plan_u[0], cfg.u_lower, cfg.u_upper))
+    u, info = ctrl.step(0.1, bad, ref)  # 0.1 s > 0.05 s: never flown, the initial input
+    assert info["ok"] is False and S.info.plan_valid == 0 and info["plan_age_s"] > 0.05
+    assert np.allclose(u, ctrl._hover_u())
+
+
 def test_status_infeasible_and_bad_input(case):
     x0, ref, cfg, _ = case
     # every input fixed (lower = upper) and the ground limit 5 m above the vehicle: the hard
