@@ -122,10 +122,10 @@ class MultipleShootingOCP:
         A substep's Jacobian is its forward sensitivity: RK4 applied to the variational
         equation S' = f_x S + [0 f_u], S(0) = [I 0] (for an explicit Runge-Kutta step this is
         exactly the derivative of the step), with the model's Jacobian at each stage. Its
-        state entries are the plain RK4 step's operations, bit for bit. It is 30 % fewer
-        operations than differentiating the substep's expression, and the chain keeps the
-        substep Jacobian's sparsity (A_S ... A_1 has the nonzeros of A_1: half a dense
-        product).
+        state entries are the plain RK4 step's operations, bit for bit. It is 27 % fewer
+        operations than differentiating the substep's expression (11.0k vs 15.1k here), and the
+        chain keeps the substep Jacobian's sparsity (A_S ... A_1 has the nonzeros of A_1: half
+        the operations of a dense product).
 
         The pack voltage of each RK4 stage is a Newton iteration (energympc.battery.propulsion).
         The substep's Jacobians hold its iterate before the last step fixed (``v_hat``, one per
@@ -142,7 +142,7 @@ class MultipleShootingOCP:
                             [fy, ca.jacobian(fy, y), ca.jacobian(fy, u)])  # fmt: skip
         stages = []  # the state at which each stage evaluates the dynamics
 
-        def f(Y, uu, pp, ww):  # (state, vec(S)) -> (f, vec(f_x S + [0 f_u]))
+        def f(Y, uu, *_):  # (state, vec(S)) -> (f, vec(f_x S + [0 f_u])); p, w are in P
             stages.append(Y[:nx])
             k, fx, fu = model(Y[:nx], uu, P, v_hat[len(stages) - 1])
             dk = ca.mtimes(fx, ca.reshape(Y[nx:], nx, nz)) + ca.horzcat(ca.SX(nx, nx), fu)
