@@ -11,10 +11,10 @@ import math
 import numpy as np
 import pandas as pd
 
-from ..vehicle.model import IP, IV
+from ..vehicle.model import IP, IQ, IV
 from . import front
 from .measures import MEASURES, run_use
-from .point import base_task, manoeuvre_for, simulate_point
+from .point import base_task, manoeuvre_for, params_for, simulate_point
 from .spec import StudySpec
 
 #: source files (relative to energympc/) of the code that computes the cached results (the
@@ -119,44 +119,85 @@ def optimum_comparison(spec: StudySpec, df: pd.DataFrame, params, *, nodes: int 
     return out
 
 
-def optimal_path_point(spec: StudySpec, opt: dict, man) -> dict:
+def optimal_path_point(spec: StudySpec, opt: dict, man, *, plant_params=None,
+                       plant_rate_hz: float | None = None) -> dict:  # fmt: skip
     """One closed-loop run: the study's NMPC with tracking-only weights, its reference the
-    open-loop optimum's trajectory (:class:`energympc.control.reference.Trajectory`), same
-    plant, wind and initial state as the sweep. Energy and the reached flag are the run's; the
-    tracking error is against the manoeuvre's own reference (what the sweep's points are
-    measured by)."""
-    from ..control.reference import Trajectory
-
+    open-loop optimum's path (:func:`optimal_path_reference`), same plant, wind and initial state
+    as the sweep; or a ``plant_params`` / ``plant_rate_hz`` plant instead (model mismatch: the
+    path's robustness). Energy, its part above the flown plant's hover and the reached flag are
+    the run's; the tracking error is against the manoeuvre's own reference (what the sweep's
+    points are measured by)."""
     task = {**base_task(spec), "task_id": "optimal_path", "kind": "optimal_path",
             "weight": 0.0}  # fmt: skip
-    # The optimum stops on the edge of the target's tolerance (it may: that is its cheapest).
-    # Tracked as is, the closed loop ends just outside it; so the path is moved onto the target,
-    # the end offset blended in over the flight with a smoothstep s = 3 tau^2 - 2 tau^3 (at rest
-    # at both ends; a few cm: its cost is far below a mWh).
-    t_s, X = np.asarray(opt["t_s"], float), np.array(opt["X"], float)
-    T = float(t_s[-1])
-    offset = man.reference().states([T])[0, 6:9] - X[-1, 6:9]
-    tau = t_s / T
-    X[:, IP] += np.outer(3 * tau**2 - 2 * tau**3, offset)
-    X[:, IV] += np.outer((6 * tau - 6 * tau**2) / T, offset)
-    ref = Trajectory(t_s, X, source="open-loop optimum")
-    res, man, params, _ = simulate_point(task, reference=ref)
+    g = params_for(spec.params_file, spec.initial_soc_pct).gravity_mps2
+    ref, offset = optimal_path_reference(opt, man, g)
+    plant = {"plant_params": plant_params} if plant_params is not None else {}
+    if plant_rate_hz is not None:
+        plant["plant_rate_hz"] = float(plant_rate_hz)
+    res, man, params, _ = simulate_point(task, reference=ref, **plant)
     m = res.metrics
     t = res.df["t_s"].to_numpy()
     pos = res.df[["pn_m", "pe_m", "pd_m"]].to_numpy()
     err = np.linalg.norm(pos - man.reference().states(t)[:, IP], axis=1)
-    use = run_use(m, params, man.duration_s)
+    use = run_use(m, plant_params or params, man.duration_s)
     return {
-        "reference": "open-loop optimum, moved onto the target",
+        "reference": "open-loop optimum's path, moved onto the target, its own tilt",
         "end_offset_m": float(np.linalg.norm(offset)),
         "weight": 0.0,
         "energy_wh": use["energy_wh"],
+        "energy_wh_above_hover": use["energy_wh_above_hover"],
         "final_position_error_m": float(err[-1]),
         "tracking_rms_m": float(np.sqrt(np.mean(err**2))),
         "reached": bool(m["finite"] and err[-1] <= man.tolerance_m),
         "min_cell_voltage_v": m["min_cell_voltage_v"],
         "peak_current_a": m["peak_current_a"],
     }
+
+
+def optimal_path_reference(opt: dict, man, gravity_mps2: float = 9.81):
+    """(:class:`energympc.control.reference.Trajectory`, end offset [m]) of the optimum's path:
+    its positions and velocities, and the attitude that flies them at the manoeuvre's yaw.
+
+    The optimum's energy fixes its path but not its attitude: yaw costs next to nothing (the
+    valley is flat to ~1e-6 Wh), so IPOPT's yaw is wherever its iterates went, and which start
+    wins is decided by rounding. On relocate_2m (10 intervals) the straight-line start ends
+    4e-6 Wh above the hover start, on a plan that spins 180 deg in 0.5 s; tracked, that plan
+    flew at 69 A on 0.550 Wh against 0.355 (the failure seen on another CPU). So the attitude is
+    the path's own (the thrust along body -z): at the manoeuvre's yaw psi, the tilt that
+    points the thrust along a - g, with a = dv/dt of the path (central differences; level at
+    both ends, at rest there), i.e. in the yawed frame theta = atan2(-a_f, g - a_d),
+    phi = asin(a_r / |g - a|); body rates from the ZYX kinematics of (phi, theta, psi).
+    The optimum also stops on the edge of the target's tolerance (it may: that is its cheapest);
+    tracked as is, the closed loop ends just outside it, so the path is moved onto the target,
+    the end offset blended in with a smoothstep s = 3 tau^2 - 2 tau^3 (at rest at both ends; a
+    few cm: its cost is far below a mWh)."""
+    from ..control.reference import Trajectory
+    from ..vehicle.quaternion import from_euler, multiply, to_euler
+
+    t_s, X = np.asarray(opt["t_s"], float), np.array(opt["X"], float)
+    T = float(t_s[-1])
+    mref = man.reference().states(t_s)
+    offset = mref[-1, IP] - X[-1, IP]
+    tau = t_s / T
+    X[:, IP] += np.outer(3 * tau**2 - 2 * tau**3, offset)
+    X[:, IV] += np.outer((6 * tau - 6 * tau**2) / T, offset)
+    acc = np.gradient(X[:, IV], t_s, axis=0)
+    acc[[0, -1]] = 0.0
+    psi = to_euler(mref[:, IQ])[:, 2]
+    a_f = np.cos(psi) * acc[:, 0] + np.sin(psi) * acc[:, 1]  # forward / right at the yaw
+    a_r = -np.sin(psi) * acc[:, 0] + np.cos(psi) * acc[:, 1]
+    f_d = gravity_mps2 - acc[:, 2]
+    theta = np.arctan2(-a_f, f_d)
+    phi = np.arcsin(a_r / np.sqrt(a_f**2 + a_r**2 + f_d**2))
+    # q = q_z(psi) o q_y(theta) o q_x(phi), on the manoeuvre's own yaw quaternion (its sign
+    # kept from node to node, so the interpolation never crosses -q)
+    X[:, IQ] = multiply(mref[:, IQ].T, from_euler(phi, theta, 0.0 * psi)).T
+    d_phi, d_theta = np.gradient(phi, t_s), np.gradient(theta, t_s)
+    d_psi = mref[:, 5]  # the manoeuvre's yaw rate (upright)
+    X[:, 3] = d_phi - d_psi * np.sin(theta)
+    X[:, 4] = d_theta * np.cos(phi) + d_psi * np.cos(theta) * np.sin(phi)
+    X[:, 5] = -d_theta * np.sin(phi) + d_psi * np.cos(theta) * np.cos(phi)
+    return Trajectory(t_s, X, source="open-loop optimum"), offset
 
 
 def _problem_key(man, params, *extra) -> list:

@@ -37,6 +37,9 @@ from ..vehicle import model as M
 from ..vehicle.parameters import Params, load_constraints, load_params
 from .measures import hover_use
 
+#: a start whose plan has ||q_k| - 1| above this at some node is not feasible (see solve_optimum)
+QUAT_NORM_TOL = 0.01
+
 
 @dataclass
 class OptimumProblem:
@@ -216,12 +219,16 @@ def solve_optimum(prob: OptimumProblem, params: Params | None = None, *,
         z = np.asarray(sol["x"]).ravel()
         gval = np.asarray(sol["g"]).ravel()
         viol = max(float(np.max(np.abs(gval[: nlp.n_eq]))), float(np.max(gval[nlp.n_eq :])), 0.0)
-        ok = bool(np.all(np.isfinite(z))) and viol < 1e-6
+        # RK4 does not keep |q| = 1 and a fast spin shrinks q (to 0.006 in a plan found on
+        # relocate_2m): R(q) is then no rotation and the upright end constraint holds vacuously;
+        # such a point satisfies the NLP but is not a flight of the vehicle
+        q_err = float(np.max(np.abs(np.linalg.norm(nlp.unpack(z)[0][:, M.IQ], axis=1) - 1.0)))
+        ok = bool(np.all(np.isfinite(z))) and viol < 1e-6 and q_err < QUAT_NORM_TOL
         e_wh = float(nlp.energy(z, P)) / 3600.0
         results.append({"start": name, "status": str(st.get("return_status")), "feasible": ok,
                         "energy_wh": e_wh, "iterations": iters,
                         "solve_s": time.perf_counter() - t0,
-                        "max_violation": viol})  # fmt: skip
+                        "max_violation": viol, "max_quat_norm_error": q_err})  # fmt: skip
         if ok and (best is None or e_wh < best[0]):
             best = (e_wh, name, z)
     hov = hover_use(params, T, prob.x0[M.ISOC])
