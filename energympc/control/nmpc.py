@@ -18,9 +18,10 @@ reference over the horizon and makes one call. ``info["solver_status"]`` is the 
 came (ok, max_iter, infeasible, nonfinite, factorization, bad_input, qp_max_iter,
 line_search). Whether to fly is the C's policy, read from its ``fly`` flag (``rti.c``
 ``flyable``): a converged step, or a cold start (first step, or after ``reset``) that stopped at
-its SQP iteration limit (``rti_init_iterations``) with every QP converged and every line search
-accepted: ``info["status"] = "ok"`` with ``solver_status = "max_iter"`` and ``info["note"]``
-saying so. A plan older than ``cfg.max_plan_age_s`` is never flown.
+its SQP iteration limit (``rti_init_iterations``) or at a failed line search with every QP
+converged (its last accepted iterate): ``info["status"] = "ok"`` with ``solver_status``
+"max_iter" or "line_search" and ``info["note"]`` saying so. A plan older than
+``cfg.max_plan_age_s`` is never flown.
 The converged mode keeps its globalisation (line search, exact-Hessian switch) in Python around
 the same compiled QP. ``update_tuning(...)`` changes any runtime field of the config (weights,
 bounds, horizon length, energy options) without rebuilding; structural fields (nodes, substeps,
@@ -481,9 +482,10 @@ class NMPCController:
             info.update(battery_slack_v=ci.slack_v, battery_slack_a=ci.slack_i,
                         v_cell_plan_min=ci.v_cell_plan)  # fmt: skip
         if ok:
-            if code == 1:
+            if code in (1, 7):
+                why = "at rti_init_iterations" if code == 1 else "at a failed line search"
                 info["note"] = (
-                    "cold start stopped at rti_init_iterations: its last iterate is flown "
+                    f"cold start stopped {why}: its last accepted iterate is flown "
                     "(the next steps are real-time iterations from it)"
                 )
             X, U = self.ocp.unpack(S.plan)

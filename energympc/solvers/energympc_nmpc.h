@@ -34,7 +34,8 @@
  * Gauss-Newton SQP with a backtracking line search on the L1 merit function, at most
  * cold_iterations iterations (ems_set_options); EMS_MAX_ITER if it stops there, and the last
  * iterate (finite) is then stored as the plan, its first input returned and info.fly = 1 when
- * every QP of it converged; a failed QP or line search (EMS_LINE_SEARCH) is never flown.
+ * every QP of it converged; the same after a failed line search (EMS_LINE_SEARCH: the last
+ * accepted iterate). A failed QP is never flown.
  *
  * On any other status than EMS_OK (and EMS_MAX_ITER of a cold start) the plan is not updated:
  * ems_get_u0 returns the previous plan's input for the current time (the initial input if there
@@ -71,7 +72,8 @@ extern "C" {
 typedef struct ems_nmpc ems_nmpc;
 
 /* What the last step did. fly is the policy: 1 if u0 comes from a plan this step produced (a
- * converged step, or a cold start at its SQP cap with every QP converged); 0 if u0 is the
+ * converged step, or a cold start at its SQP cap or a failed line search with every QP
+ * converged: the last accepted iterate); 0 if u0 is the
  * fallback (the last plan's input while it is younger than the maximum plan age, else the
  * initial input): the caller's safety layer takes over. Timings come from the clock hook
  * (ems_set_clock; 0 without one). */

@@ -369,10 +369,11 @@ static int cold_sqp(ems_nmpc *m, double *prep_ms) {
 }
 
 /* The fly/do-not-fly policy (the one place it is written): a converged step, or a cold start
- * that reached its SQP iteration cap with every QP converged and every line search accepted;
- * never a failed QP, a failed line search or a non-finite plan. */
+ * that stopped at its SQP iteration cap or at a failed line search with every QP converged:
+ * its iterate is the last one the line search accepted (the best the SQP has; near the optimum
+ * the merit stalls at the rounding level). Never a failed QP or a non-finite plan. */
 static int flyable(const ems_nmpc *m, int status) {
-  return status == EMS_OK || (status == EMS_MAX_ITER && m->cold);
+  return status == EMS_OK || (m->cold && (status == EMS_MAX_ITER || status == EMS_LINE_SEARCH));
 }
 
 int ems_feedback(ems_nmpc *m) {
