@@ -85,6 +85,34 @@ def add_initial_soc_argument(p) -> None:
     )
 
 
+def add_clock_arguments(p, *, fixed: bool = True) -> None:
+    """--clock (the supervisor's deadline clock, default the reproducible model), --compute-ms
+    (``fixed``: a fixed modelled NMPC step time) and --host-timing (the host's timings in the
+    JSON: they differ from run to run)."""
+    p.add_argument(
+        "--clock",
+        choices=("model", "wall", "cpu"),
+        default="model",
+        help="a step's computation time in the loop (deadline, command release): modelled from "
+        "its own work (default: the same run gives the same bytes on any host), or measured as "
+        "wall or CPU time (the results then depend on the host's timing)",
+    )
+    if fixed:
+        p.add_argument("--compute-ms", type=nonneg_float, metavar="MS",
+                       help="with --clock model: every NMPC step takes MS (a fixed latency) "
+                            "instead of the cost model of its iterations")  # fmt: skip
+    p.add_argument("--host-timing", action="store_true",
+                   help="add the host's measured timings (host_timing) to the JSON")  # fmt: skip
+
+
+def host_clock_note(clock: str) -> None:
+    """One line on stderr when a host clock is in the loop (the results are not reproducible)."""
+    if clock != "model":
+        print(f"note: --clock {clock}: the computation time in the loop is measured on this "
+              "host, so the results depend on its timing (--clock model reproduces them)",
+              file=sys.stderr)  # fmt: skip
+
+
 def with_initial_soc(params, soc_pct):
     """``params`` with ``battery.initial_soc_pct`` set (unchanged when ``soc_pct`` is None)."""
     if soc_pct is None:

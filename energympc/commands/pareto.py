@@ -25,9 +25,10 @@ def add_arguments(p) -> None:
     p.add_argument("--manoeuvre", action="append", metavar="ID",
                    help="manoeuvre id (repeat for several)")  # fmt: skip
     p.add_argument("--sweep", metavar="FILE", help="sweep definition YAML (see studies/*.yaml)")
-    p.add_argument("--method", choices=("weights", "epsilon"), default=None,
-                   help="weighted sum (default) or epsilon-constraint (pack current <= eps [A] "
-                        "at every node)")  # fmt: skip
+    p.add_argument("--method", choices=("weights", "epsilon", "budget"), default=None,
+                   help="weighted sum (default), epsilon-constraint (pack current <= eps [A] "
+                        "at every node) or budget (the flight on <= E Wh, E from the open-loop "
+                        "optimum's energy to the tracking-only run's)")  # fmt: skip
     p.add_argument("--points", type=positive_int, default=None, help="runs per front (15)")
     p.add_argument("--measure", choices=("charge", "soc", "energy"), default=None,
                    help="battery measure of the OCP and the front (energy [Wh])")  # fmt: skip

@@ -10,7 +10,9 @@ resumes); ``<out>/<study-id>/robustness_runs.csv`` and ``summary.json`` are writ
 from __future__ import annotations
 
 from ._common import (
+    add_clock_arguments,
     add_initial_soc_argument,
+    host_clock_note,
     nonneg_float,
     positive_float,
     positive_int,
@@ -58,13 +60,7 @@ def add_arguments(p) -> None:
         metavar="K",
         help="supervisor's offset-free reference integrator [1/s] (default 1; 0 disables)",
     )
-    p.add_argument(
-        "--clock",
-        choices=("cpu", "wall"),
-        default="cpu",
-        help="solve time against the deadline: the controller's own CPU time (default; "
-        "the study's workers share the machine) or wall time",
-    )
+    add_clock_arguments(p)
     soc = p.add_mutually_exclusive_group()
     add_initial_soc_argument(soc)
     soc.add_argument(
@@ -75,6 +71,9 @@ def add_arguments(p) -> None:
         help="draw each run's initial SOC [%%] uniformly in [LO, HI] (0 < LO <= HI <= 100)",
     )
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--draw", type=_seed, metavar="K",
+                   help="fly only draw K (a seed, as the summary's failures name them) of every "
+                        "setting: the same result as in the full study")  # fmt: skip
     p.add_argument(
         "--executor",
         default="local",
@@ -96,18 +95,21 @@ def run(args) -> int:
         runs=args.runs, manoeuvre=args.manoeuvre, settings=args.settings,
         w_energy=args.w_energy, supervisor=not args.no_supervisor, wind_max_mps=args.wind_max,
         gust_max_mps=args.gust_max, success_m=args.success_m,
-        integral_gain_per_s=args.integral_gain, clock=args.clock, initial_soc=soc,
-        seed0=args.seed, executor=args.executor, workers=args.workers, study_id=args.study_id,
-        progress=not args.no_progress,
+        integral_gain_per_s=args.integral_gain, clock=args.clock, compute_ms=args.compute_ms,
+        initial_soc=soc, seed0=args.seed, executor=args.executor, workers=args.workers,
+        study_id=args.study_id, progress=not args.no_progress, draw=args.draw,
     )  # fmt: skip
     study = run_study(req, check_output_dir(args.out, "--out"))
+    host_clock_note(args.clock)
     if args.json:
-        print_json(study.summary)
+        print_json({**study.summary, "host_timing": study.host_timing} if args.host_timing
+                   else study.summary)  # fmt: skip
         return 1 if study.errors else 0
     s = study.summary
     print(
         f"robustness of the {'supervised ' if s['supervisor'] else ''}NMPC on "
-        f"{s['manoeuvre']}: {len(study.rows)} runs in {s['wall_s']:.0f} s ({s['executor']})"
+        f"{s['manoeuvre']}: {len(study.rows)} runs in {study.host_timing['wall_s']:.0f} s "
+        f"({s['executor']}, {s['clock']} clock)"
     )
     for name, v in s["settings"].items():
         print(
@@ -118,10 +120,25 @@ def run(args) -> int:
             f"{_fmt(v['min_cell_voltage_v_min'], '.3f')} V, below the cut-off in "
             f"{len(v['cutoff_crossings'])} runs"
         )
+        if v["failures"]:
+            print(f"    failed draws: {', '.join(map(str, v['failures'][:20]))}"
+                  f"{' ...' if len(v['failures']) > 20 else ''} (one alone: --draw K)")  # fmt: skip
     if study.errors:
         print(f"  {len(study.errors)} runs raised (first: {study.errors[0]['error']})")
     print(f"  wrote {study.folder}/robustness_runs.csv and summary.json")
     return 1 if study.errors else 0
+
+
+def _seed(text: str) -> int:
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a draw's seed (an integer >= 0), got {text!r}")
+    return v
 
 
 def _fmt(v, spec: str) -> str:

@@ -15,9 +15,11 @@ Writes to ``--out DIR`` (default ``runs/<name>``): ``run.csv`` (one row per plan
 from __future__ import annotations
 
 from ._common import (
+    add_clock_arguments,
     add_initial_soc_argument,
     add_plant_arguments,
     finite_float,
+    host_clock_note,
     nonneg_float,
     plant_options,
     positive_float,
@@ -66,11 +68,13 @@ def _add_energy_arguments(g) -> None:
     g.add_argument(
         "--w-energy",
         type=_fraction,
-        default=0.3,
+        default=None,
         metavar="W",
         help="energy weight w of J = (1-w) J_track/s_t + w J_energy/s_e (default 0.3; "
-        "0 = tracking only)",
+        "0 = tracking only; 0 under --energy-budget-wh)",
     )
+    g.add_argument("--energy-budget-wh", type=positive_float, metavar="E",
+                   help="fly on at most E [Wh] (the energy row set every step)")  # fmt: skip
     g.add_argument(
         "--eps",
         type=positive_float,
@@ -142,12 +146,7 @@ def _add_supervisor_arguments(g) -> None:
         metavar="K",
         help="offset-free reference integrator gain [1/s] (default 1; 0 disables)",
     )
-    g.add_argument(
-        "--clock",
-        choices=("wall", "cpu"),
-        default="wall",
-        help="solve time measured as wall time (default) or as this thread's CPU time",
-    )
+    add_clock_arguments(g)
     g.add_argument(
         "--min-altitude",
         type=nonneg_float,
@@ -195,18 +194,21 @@ def run(args) -> int:
         initial_soc_pct=args.initial_soc, plant=plant_options(args), w_energy=args.w_energy,
         eps=args.eps, measure=args.measure, track_scale=args.track_scale,
         energy_scale=args.energy_scale, battery_reserve_pct=args.battery_reserve,
+        energy_budget_wh=args.energy_budget_wh,
         i_max_a=args.i_max, battery_limits=not args.no_battery_limits, solver=args.solver,
         mode=args.mode, supervised=not args.no_supervisor,
         delay_compensation=not args.no_delay_compensation, rearm_after=args.rearm_after,
         deadline_fraction=args.deadline, integral_gain_per_s=args.integral_gain,
-        clock=args.clock, min_altitude_m=args.min_altitude,
+        clock=args.clock, compute_ms=args.compute_ms, min_altitude_m=args.min_altitude,
         inject_latency_ms=args.inject_latency_ms, inject_every=args.inject_every,
         inject_fail_every=args.inject_fail_every, inject_nan_every=args.inject_nan_every,
         inject_below_ground_s=args.inject_below_ground,
     )  # fmt: skip
     flight, out_dir = run_flight(req, args.out, report=not args.no_report)
+    host_clock_note(args.clock)
     if args.json:
-        print_json(flight.summary)
+        print_json({**flight.summary, "host_timing": flight.host_timing} if args.host_timing
+                   else flight.summary)  # fmt: skip
     else:
         _print_summary(flight, out_dir, report=not args.no_report)
     return 0
@@ -225,7 +227,8 @@ def _print_summary(flight, out_dir, *, report: bool) -> None:
         f"end, peak {m['peak_current_a']:.1f} A"
     )
     print(
-        f"  solve median {m['solve_ms_median']:.3f} ms, p99 {m['solve_ms_p99']:.3f} ms, "
+        f"  solve ({m['clock']} clock) median {m['solve_ms_median']:.3f} ms, p99 "
+        f"{m['solve_ms_p99']:.3f} ms, "
         f"deadline misses {m['deadline_misses']}, fallback {m['fallback_time_s']:.2f} s in "
         f"{len(m['fallback_events'])} events"
     )
@@ -239,7 +242,7 @@ def _print_summary(flight, out_dir, *, report: bool) -> None:
         print(f"    t = {e['t_s']:.2f} s  UNEXPECTED EXCEPTION ({what}, {e['count']} times;"
               " traceback in events.json)")  # fmt: skip
     print(
-        f"  wrote {out_dir}/ (run.csv, controls.csv, metrics.json, events.json"
+        f"  wrote {out_dir}/ (run.csv, controls.csv, metrics.json, events.json, timing.json"
         + (", plots, report.html" if report else "")
         + ")"
     )

@@ -12,8 +12,10 @@ from __future__ import annotations
 import math
 
 from ._common import (
+    add_clock_arguments,
     add_initial_soc_argument,
     add_plant_arguments,
+    host_clock_note,
     plant_options,
     positive_float,
     print_json,
@@ -51,6 +53,7 @@ def add_arguments(p) -> None:
     )
     add_plant_arguments(p)
     add_initial_soc_argument(p)
+    add_clock_arguments(p, fixed=False)
     p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p.add_argument("--out", metavar="DIR",
                    help="write run.csv, controls.csv, metrics.json, PNG plots to DIR")  # fmt: skip
@@ -71,7 +74,7 @@ def run(args) -> int:
     from ..limits import check_run_size
     from ..report.outputs import check_output_dir
     from ..simulation import simulate
-    from ..simulation.flight import require_a_solve
+    from ..simulation.flight import require_a_solve, split_host_timing
     from ..simulation.manoeuvres import get_manoeuvre
     from ..simulation.plant_options import plant_setup
     from ..simulation.registry import make_controller
@@ -87,9 +90,8 @@ def run(args) -> int:
                                                         man.wind_model())  # fmt: skip
     check_run_size(duration, args.plant_rate, args.control_rate, "--duration")
 
-    controller = make_controller(
-        args.controller, params, constraints, control_rate_hz=args.control_rate, delay_s=delay_s,
-    )  # fmt: skip
+    controller = make_controller(args.controller, params, constraints, clock=args.clock,
+                                 control_rate_hz=args.control_rate, delay_s=delay_s)  # fmt: skip
     res = simulate(
         controller, man.reference(), duration, params, x0=man.x0(params),
         plant_params=plant_params, plant_rate_hz=args.plant_rate,
@@ -97,7 +99,7 @@ def run(args) -> int:
         u_bounds=(constraints.u_lower, constraints.u_upper),
     )  # fmt: skip
     require_a_solve(res, getattr(controller, "name", args.controller), constraints)
-    m = dict(res.metrics)
+    m, host = split_host_timing(res, args.clock)  # the host's apart: the same bytes every run
     target = np.asarray(man.target_position(), float)
     final_pos = res.df[["pn_m", "pe_m", "pd_m"]].to_numpy()[-1]
     m["distance_to_target_m"] = float(np.linalg.norm(final_pos - target))
@@ -119,6 +121,8 @@ def run(args) -> int:
         "params": params.source,
         "initial_soc_pct": float(params.battery["initial_soc_pct"]),
     }  # fmt: skip
+    if args.host_timing:
+        summary["host_timing"] = _finite_or_none(host)
     summary = _finite_or_none(summary)
 
     if out_dir is not None:
@@ -132,6 +136,7 @@ def run(args) -> int:
                            title=f"{man.id} ({summary['controller']})")  # fmt: skip
             write_json(tmp / "metrics.json", summary)
 
+    host_clock_note(args.clock)
     if args.json:
         print_json(summary)
     else:
@@ -155,7 +160,7 @@ def run(args) -> int:
             f"mAh, energy {m['energy_used_wh']:.3f} Wh, peak current {m['peak_current_a']:.1f} A"
         )
         print(
-            f"  controller: median {m['solve_ms_median']:.3f} ms, "
+            f"  controller ({m['clock']} clock): median {m['solve_ms_median']:.3f} ms, "
             f"p99 {m['solve_ms_p99']:.3f} ms, failures {m['controller_failures']}"
         )
         if out_dir is not None:

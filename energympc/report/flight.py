@@ -1,8 +1,9 @@
 """What a supervised flight (``energympc run``, :mod:`energympc.simulation.flight`) leaves in its
 output folder: ``run.csv`` (one row per plant step), ``controls.csv`` (one row per control step,
-with the supervisor's mode), ``events.json``, ``metrics.json``, and unless ``report=False`` the
-PNG plots and ``report.html`` (self-contained, with the prediction slider). Each file is written
-atomically, and only once the flight has succeeded."""
+with the supervisor's mode), ``events.json``, ``metrics.json`` (the same bytes for the same run
+under the default "model" clock), ``timing.json`` (the host's timings, kept apart), and unless
+``report=False`` the PNG plots and ``report.html`` (self-contained, with the prediction
+slider). Each file is written atomically, and only once the flight has succeeded."""
 
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ def write_flight(out_dir: Path, flight, *, report: bool = True) -> None:
     events = ("fallback_events", "reference_events", "controller_exceptions")
     write_json(out_dir / "events.json", {k: summary[k] for k in events})
     write_json(out_dir / "metrics.json", summary)
+    write_json(out_dir / "timing.json", getattr(flight, "host_timing", {}))
     if not report:
         return
     from .html import write_report
@@ -49,6 +51,7 @@ def write_flight(out_dir: Path, flight, *, report: bool = True) -> None:
         "w_energy": summary["w_energy"],
         "wind": "none" if wind is None else f"{wind.speed_mps:g} m/s from {wind.from_deg:g} deg",
         "delay_ms": round(prep.delay_s * 1e3, 1),
+        "clock": summary.get("clock", "model"),
     }
     if summary["battery_reserve_pct"] is not None:
         meta["battery_reserve_pct"] = summary["battery_reserve_pct"]

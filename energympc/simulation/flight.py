@@ -36,8 +36,9 @@ class FlightRequest:
     initial_soc_pct: float | None = None
     plant: PlantOptions = field(default_factory=PlantOptions)
     # the energy-aware NMPC
-    w_energy: float = 0.3
+    w_energy: float | None = None  # None: 0.3, or 0 under an energy budget (energy_weight)
     eps: float | None = None
+    energy_budget_wh: float | None = None  # the flight on at most this [Wh] (control.budget)
     measure: str = "energy"
     track_scale: float | None = None
     energy_scale: float | None = None
@@ -52,7 +53,10 @@ class FlightRequest:
     rearm_after: int = 10
     deadline_fraction: float = 0.8
     integral_gain_per_s: float = 1.0
-    clock: str = "wall"
+    # the deadline clock (SupervisorConfig.clock): "model" (reproducible), "wall" or "cpu";
+    # compute_ms [ms]: with "model", a fixed time for every NMPC step instead of the cost model
+    clock: str = "model"
+    compute_ms: float | None = None
     min_altitude_m: float = 0.2
     # fault injection
     inject_latency_ms: float | None = None
@@ -83,13 +87,15 @@ class PreparedFlight:
 @dataclass
 class Flight:
     """A flown run: its :class:`~energympc.simulation.SimResult`, the controller, the summary
-    (``metrics.json``) and its wall time [s]."""
+    (``metrics.json``: the same bytes for the same request under the "model" clock), its wall
+    time [s] and the host's timings (:func:`host_timing`: not part of the summary)."""
 
     prepared: PreparedFlight
     result: object
     controller: object
     summary: dict
     wall_s: float
+    host_timing: dict = field(default_factory=dict)
 
 
 def prepare_flight(req: FlightRequest) -> PreparedFlight:
@@ -156,15 +162,42 @@ def build_controller(req: FlightRequest, prep: PreparedFlight):
         battery_reserve_pct=req.battery_reserve_pct,
         clock=req.clock,
         integral_gain_per_s=req.integral_gain_per_s,
+        **fixed_compute(req.compute_ms),
     )
-    return build_supervised_nmpc(
+    budget = _energy_budget(req, prep)
+    ctrl = build_supervised_nmpc(
         prep.params, prep.constraints, prep.reference, prep.x0,
-        w_energy=req.w_energy, measure=req.measure, track_scale=req.track_scale,
+        w_energy=energy_weight(req), measure=req.measure, track_scale=req.track_scale,
         energy_scale=req.energy_scale, solver=req.solver, mode=req.mode,
         nmpc_options=nmpc_options(req), supervised=req.supervised, config=cfg,
         control_rate_hz=req.plant.control_rate_hz, delay_s=prep.delay_s,
-        wrap=lambda nmpc: faults.wrap_controller(nmpc, prep.inject),
+        wrap=lambda nmpc: faults.wrap_controller(budget.row(nmpc) if budget else nmpc,
+                                                 prep.inject),
     )  # fmt: skip
+    return budget.governed(ctrl) if budget else ctrl
+
+
+def energy_weight(req: FlightRequest) -> float:
+    """The energy weight w of ``req``: as given, else 0.3, or 0 under an energy budget (its
+    governor prices the energy every step: a weight given with a budget is an InputError)."""
+    if req.energy_budget_wh is None:
+        return 0.3 if req.w_energy is None else float(req.w_energy)
+    if req.w_energy is not None:
+        raise InputError("--energy-budget-wh and --w-energy: expected one of them (under a "
+                         "budget the governor sets the energy price every step)")  # fmt: skip
+    return 0.0
+
+
+def _energy_budget(req: FlightRequest, prep: PreparedFlight):
+    """The governor of ``--energy-budget-wh`` (:mod:`energympc.control.budget`), or None."""
+    if req.energy_budget_wh is None:
+        return None
+    if req.eps is not None:
+        raise InputError("--energy-budget-wh and --eps: expected one of them (the budget sets "
+                         "the horizon's energy row every step)")  # fmt: skip
+    from ..control.budget import EnergyBudget
+
+    return EnergyBudget(req.energy_budget_wh, prep.duration_s, prep.params)
 
 
 def fly(req: FlightRequest, prep: PreparedFlight) -> Flight:
@@ -188,13 +221,14 @@ def fly(req: FlightRequest, prep: PreparedFlight) -> Flight:
     name = getattr(controller, "name", "nmpc")
     if not prep.inject:  # failures the user injected are what was asked for: the PID flies
         require_a_solve(res, name, prep.constraints, nmpc_options(req))
-    summary = summarise_run(res, controller, 1.0 / req.plant.control_rate_hz, prep.duration_s)
+    summary = summarise_run(res, controller, 1.0 / req.plant.control_rate_hz, prep.duration_s,
+                            clock=req.clock)  # fmt: skip
     summary.update(
         name=prep.name,
         controller=name,
         solver=req.solver,
         mode=req.mode,
-        w_energy=req.w_energy,
+        w_energy=energy_weight(req),
         eps=req.eps,
         measure=req.measure,
         battery_reserve_pct=req.battery_reserve_pct,
@@ -204,11 +238,12 @@ def fly(req: FlightRequest, prep: PreparedFlight) -> Flight:
         wind=wind_record(prep.wind),
         mismatch=dict(prep.mismatch.factors),
         inject=prep.inject,
-        wall_s=wall,
+        **(controller.budget.summary(res.metrics) if req.energy_budget_wh is not None else {}),
         control_rate_hz=req.plant.control_rate_hz,
         plant_rate_hz=req.plant.plant_rate_hz,
     )
-    return Flight(prep, res, controller, json_safe(summary), wall)
+    return Flight(prep, res, controller, json_safe(summary), wall,
+                  json_safe(host_timing(res, wall)))  # fmt: skip
 
 
 def require_a_solve(res, controller: str, constraints, options: dict | None = None) -> None:
@@ -228,9 +263,83 @@ def require_a_solve(res, controller: str, constraints, options: dict | None = No
     )
 
 
-def summarise_run(res, controller, control_period_s: float, duration: float) -> dict:
+def fixed_compute(compute_ms: float | None) -> dict:
+    """The :class:`~energympc.supervisor.SupervisorConfig` fields of a fixed modelled time
+    [ms] of every NMPC step (the cost model with its per-iteration terms 0); {} for None."""
+    if compute_ms is None:
+        return {}
+    return {"compute_base_ms": float(compute_ms), "compute_per_sqp_iteration_ms": 0.0,
+            "compute_per_qp_iteration_ms": 0.0}  # fmt: skip
+
+
+# the run metrics (:mod:`.results`) that are the host's measured times
+HOST_KEYS = ("solve_ms_median", "solve_ms_p99", "solve_ms_max")
+
+
+def host_timing(res, wall_s: float) -> dict:
+    """The host's timings of a run, apart from its reproducible summary: the run's wall time
+    [s] and the controller steps' measured wall times [ms] (median, p99, max)."""
+    solve = np.array([s.get("solve_ms", np.nan) for s in res.steps], float)
+    solve = solve[np.isfinite(solve)]
+    out = {"wall_s": wall_s}
+    if solve.size:
+        out.update(solve_ms_median=float(np.median(solve)),
+                   solve_ms_p99=float(np.percentile(solve, 99)),
+                   solve_ms_max=float(np.max(solve)))  # fmt: skip
+    return out
+
+
+def compute_times_ms(res, clock: str = "model") -> np.ndarray:
+    """Per control step, the primary's computation time [ms] on the flight's deadline clock:
+    the supervisor's (``nmpc_ms``: modelled under the "model" clock, else measured); without a
+    supervisor, the cost model of a default :class:`~energympc.supervisor.SupervisorConfig`
+    ("model": a step without iteration counts, the PID's, costs its ``compute_fallback_ms``) or
+    the step's own measured ``solve_ms`` ("wall") / ``cpu_ms`` ("cpu")."""
+    from ..supervisor import SupervisorConfig
+
+    model = SupervisorConfig()
+    out = []
+    for s in res.steps:
+        if "nmpc_ms" in s:
+            v = s["nmpc_ms"] if s.get("nmpc_status") != "skipped" else np.nan
+        elif clock == "model":
+            v = model.modelled_primary_ms(s) if "iterations" in s else model.compute_fallback_ms
+            v += float(s.get("injected_latency_ms", 0.0))
+        else:
+            v = s.get("cpu_ms" if clock == "cpu" else "solve_ms", np.nan)
+        out.append(v)
+    return np.asarray(out, float)
+
+
+def clock_metrics(res, clock: str = "model") -> dict:
+    """``clock`` and the controller steps' computation times [ms] on it (median, p99, max of
+    :func:`compute_times_ms`; none when no step has one)."""
+    solve = compute_times_ms(res, clock)
+    solve = solve[np.isfinite(solve)]
+    out = {"clock": clock}
+    if solve.size:
+        out.update(solve_ms_median=float(np.median(solve)),
+                   solve_ms_p99=float(np.percentile(solve, 99)),
+                   solve_ms_max=float(np.max(solve)))  # fmt: skip
+    return out
+
+
+def split_host_timing(res, clock: str = "model") -> tuple[dict, dict]:
+    """(the run's metrics with its computation times on the deadline clock ``clock``
+    (:func:`clock_metrics`), the host's measured ones the loop recorded (:data:`HOST_KEYS`))."""
+    m = dict(res.metrics)
+    host = {k: m.pop(k) for k in HOST_KEYS if k in m}
+    m.update(clock_metrics(res, clock))
+    return m, host
+
+
+def summarise_run(res, controller, control_period_s: float, duration: float,
+                  clock: str = "model") -> dict:  # fmt: skip
     """Metrics of a run plus the supervisor's record (events, deadline misses, fallback time
-    with ``control_period_s`` [s] a control step) and the NMPC's battery limits."""
+    with ``control_period_s`` [s] a control step) and the NMPC's battery limits. ``clock``:
+    the deadline clock; ``solve_ms_*`` are the computation times on it
+    (:func:`compute_times_ms`), so that under "model" the summary does not depend on the host
+    (the host's own timings: :func:`host_timing`)."""
     m = dict(res.metrics)
     ctl = res.controls
     events = controller.events(duration) if hasattr(controller, "events") else []
@@ -250,12 +359,9 @@ def summarise_run(res, controller, control_period_s: float, duration: float) -> 
     else:
         m["fallback_time_s"], m["fallback_fraction"] = 0.0, 0.0
     m["deadline_misses"] = int(getattr(controller, "deadline_misses", 0))
-    solve = np.array([s.get("solve_ms", np.nan) for s in res.steps], float)
-    solve = solve[np.isfinite(solve)]
-    if solve.size:
-        m["solve_ms_median"] = float(np.median(solve))
-        m["solve_ms_p99"] = float(np.percentile(solve, 99))
-        m["solve_ms_max"] = float(np.max(solve))
+    for k in HOST_KEYS:
+        m.pop(k, None)  # the loop's (the host's wall time): replaced by the deadline clock's
+    m.update(clock_metrics(res, clock))
     m.update(_battery_limits(res, controller))
     cmd = ctl[[c for c in ctl.columns if c.startswith("cmd_")]].to_numpy()
     m["commands_finite"] = bool(np.all(np.isfinite(cmd)))
@@ -263,15 +369,25 @@ def summarise_run(res, controller, control_period_s: float, duration: float) -> 
 
 
 def _battery_limits(res, controller) -> dict:
-    """The NMPC's battery limits (:mod:`energympc.control.nmpc`): the limits, how often the
-    throttle bound they set was below full throttle, and the largest shortfall (non-zero: not
-    even idle met them). Empty when the controller is not an NMPC."""
+    """The NMPC's battery limits (:mod:`energympc.control.nmpc`): the limits, the largest
+    slacks of the QP's battery rows, the lowest loaded cell voltage the plans predicted (the
+    QP's linearisation) and its largest shortfall below the limit beyond the reported slack
+    (0 to rounding: the rows hold); with IPOPT, how often its throttle bound was below full
+    throttle. Empty when the controller is not an NMPC."""
     ncfg = getattr(controller, "primary", controller)
     ncfg = getattr(getattr(ncfg, "inner", ncfg), "cfg", None)
     if ncfg is None or not hasattr(ncfg, "v_min_cell_v"):
         return {}
     caps = np.array([s.get("throttle_cap", np.nan) for s in res.steps], float)
+    plan = [
+        (s["v_cell_plan_min"], s.get("battery_slack_v", 0.0))
+        for s in res.steps
+        if s.get("v_cell_plan_min") is not None and np.isfinite(s["v_cell_plan_min"])
+    ]
+    short = [max(0.0, ncfg.v_min_cell_v - v - sl) for v, sl in plan]
     return {
+        "plan_v_cell_min_v": min((v for v, _ in plan), default=None),
+        "plan_v_cell_shortfall_v": max(short, default=None),
         "nmpc_v_min_cell_v": ncfg.v_min_cell_v,
         "nmpc_i_max_a": ncfg.i_max_a,
         "throttle_cap_min": float(np.nanmin(caps)) if np.isfinite(caps).any() else None,

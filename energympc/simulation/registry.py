@@ -7,10 +7,11 @@ follows :class:`energympc.control.protocol.Controller`. Register another control
     def _mine(params, constraints, *, control_rate_hz=50.0):
         return MyController(params, constraints, control_rate_hz)
 
-The simulator offers every controller ``control_rate_hz`` and ``delay_s`` (the input delay the
-plant has and the controller may compensate): a factory declares those of them it uses, and is
-not handed the others. Any other option must be a keyword of the factory: an unknown one is an
-:class:`~energympc.errors.InputError` naming the option and the controller.
+The simulator offers every controller ``control_rate_hz``, ``delay_s`` (the input delay the
+plant has and the controller may compensate) and ``clock`` (the supervisor's deadline clock,
+:data:`energympc.supervisor.config.CLOCK_CHOICES`): a factory declares those of them it uses,
+and is not handed the others. Any other option must be a keyword of the factory: an unknown one
+is an :class:`~energympc.errors.InputError` naming the option and the controller.
 
 Imports live inside the factories so that listing the names stays cheap.
 """
@@ -25,7 +26,7 @@ from ..vehicle.parameters import Constraints, Params
 
 _FACTORIES: dict[str, tuple[Callable, str]] = {}
 # offered to every controller by the simulator; a factory that does not use one is not given it
-COMMON_OPTIONS = ("control_rate_hz", "delay_s")
+COMMON_OPTIONS = ("control_rate_hz", "delay_s", "clock")
 
 
 def register(name: str, help_text: str = ""):
@@ -92,8 +93,10 @@ def _nmpc_ipopt(params, constraints, *, delay_s=None):
 
 
 @register("supervised", "the NMPC with the safety supervisor and the PID fallback")
-def _supervised(params, constraints, *, control_rate_hz=50.0, delay_s=None):
+def _supervised(params, constraints, *, control_rate_hz=50.0, delay_s=None, clock="model"):
+    from ..supervisor import SupervisorConfig
     from ..supervisor.build import build_nmpc, build_supervised
 
     return build_supervised(params, constraints, build_nmpc(params, constraints),
-                            control_rate_hz=control_rate_hz, delay_s=delay_s)  # fmt: skip
+                            control_rate_hz=control_rate_hz, delay_s=delay_s,
+                            config=SupervisorConfig(clock=clock))  # fmt: skip

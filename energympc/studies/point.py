@@ -140,14 +140,15 @@ def _apply_tuning(ctrl, changes: dict):
         raise InputError(f"controller {getattr(ctrl, 'name', ctrl)!r} has no runtime tuning")
 
 
-def simulate_point(task: dict, reference=None):
+def simulate_point(task: dict, reference=None, **plant):
     """(SimResult, manoeuvre, params, controller) of one study point; ``reference``: flown
-    instead of the manoeuvre's (the open-loop optimum's path, :func:`optimal_path_point`)."""
+    instead of the manoeuvre's (the open-loop optimum's path, :func:`optimal_path_point`);
+    ``plant``: ``plant_params`` / ``plant_rate_hz`` of the simulator (a mismatched plant)."""
     from ..simulation import simulate
 
     params = params_for(task.get("params_file"), task.get("initial_soc_pct"))
     man = manoeuvre_for(task["manoeuvre"], task.get("manoeuvres_file"))
-    ctrl = controller_for(task, params)
+    ctrl = flown = controller_for(task, params)
     wind = man.wind_model()
     if task["controller"] == "nmpc":
         # the NMPC's model gets the manoeuvre's mean wind (what a wind estimate would give; the
@@ -155,15 +156,22 @@ def simulate_point(task: dict, reference=None):
         mean = (0.0, 0.0, 0.0) if wind is None else tuple(float(v) for v in wind.mean_velocity_mps)
         _apply_tuning(ctrl, {**energy_tuning(task), "wind_mps": mean})
     run = simulate
-    if compiled_loop() and task["controller"] == "nmpc":
+    if task.get("budget_wh") is not None:  # the governor steps in Python, between C steps
+        from ..control.budget import EnergyBudget
+
+        budget = EnergyBudget(float(task["budget_wh"]), man.duration_s, params)
+        flown = budget.governed(budget.row(ctrl))
+    elif compiled_loop() and task["controller"] == "nmpc":
         from ..simulation.compiled import simulate_compiled, supports
 
         run = simulate_compiled if supports(ctrl) else simulate
     res = run(
-        ctrl, reference or man.reference(), man.duration_s, params, x0=man.x0(params),
+        flown, reference or man.reference(), man.duration_s, params, x0=man.x0(params),
         wind=wind, seed=int(task.get("seed", 0)),
-        position_tolerance_m=man.tolerance_m,
+        position_tolerance_m=man.tolerance_m, **plant,
     )  # fmt: skip
+    if flown is not ctrl:
+        res.metrics.update(flown.budget.summary(res.metrics))
     return res, man, params, ctrl
 
 
@@ -205,6 +213,9 @@ def run_point(task: dict) -> dict:
         "ground_contact": m["ground_contact"],
         "reached": reached,
     }
+    if "budget_held" in m:  # a budget point (method "budget")
+        row.update(budget_wh=task.get("budget_wh"), budget_held=m.get("budget_held"),
+                   budget_slack_wh_max=m.get("budget_slack_wh_max"))  # fmt: skip
     if task["controller"] == "nmpc":
         from ..simulation.cost import closed_loop_cost
 

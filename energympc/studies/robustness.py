@@ -27,8 +27,10 @@ SETTINGS = ("tracking", "energy")
 class StudyRequest:
     """A robustness study as ``energympc robustness`` states it: ``runs`` per setting, energy
     weight w in [0, 1) of the energy-aware setting, wind and gust maxima [m/s], success distance
-    [m], the supervisor's integrator gain [1/s] and deadline clock, the initial SOC [%] (None:
-    the parameters', a value, or a (lo, hi) range drawn per run), first seed, executor."""
+    [m], the supervisor's integrator gain [1/s] and deadline clock ("model": reproducible;
+    ``compute_ms`` [ms]: a fixed modelled step time), the initial SOC [%] (None: the
+    parameters', a value, or a (lo, hi) range drawn per run), first seed, executor. ``draw``:
+    fly only the draw of that seed (a failure of the full study, alone: the same result)."""
 
     runs: int = 200
     manoeuvre: str = "relocate_2m"
@@ -39,23 +41,28 @@ class StudyRequest:
     gust_max_mps: float = 1.0
     success_m: float = 0.3
     integral_gain_per_s: float = 1.0
-    clock: str = "cpu"
+    clock: str = "model"
+    compute_ms: float | None = None
     initial_soc: float | tuple | None = None
     seed0: int = 0
     executor: str = "local"
     workers: int | None = None
     study_id: str | None = None
     progress: bool = True
+    draw: int | None = None
 
 
 @dataclass
 class StudyResult:
-    """The study's ``summary.json``, its folder, and the rows that ran and that raised."""
+    """The study's ``summary.json``, its folder, the rows that ran and that raised, and the
+    host's timings (``timing.json``: apart from the summary, which does not depend on the host
+    under the "model" clock)."""
 
     summary: dict
     folder: object
     rows: list
     errors: list
+    host_timing: dict = dataclasses.field(default_factory=dict)
 
 
 def default_tasks(runs: int, *, manoeuvre="relocate_2m", settings=SETTINGS, w_energy=0.5,
@@ -134,14 +141,16 @@ def _controller(task: dict, params, constraints):
     simulator resets it at the start of every run."""
     key = controller_key(task)
     if key not in _CACHE:
+        from ..simulation.flight import fixed_compute
         from ..simulation.manoeuvres import get_manoeuvre
         from ..supervisor import SupervisorConfig
         from ..supervisor.build import build_supervised_nmpc
 
         man = get_manoeuvre(task["manoeuvre"], task.get("manoeuvres_file"))
         cfg = SupervisorConfig(
-            clock=task.get("clock", "cpu"),
+            clock=task.get("clock", "model"),
             integral_gain_per_s=float(task.get("integral_gain_per_s", 1.0)),
+            **fixed_compute(task.get("compute_ms")),
         )
         # scales of the nominal manoeuvre's first OCP: the same for every draw of the study
         _CACHE[key] = build_supervised_nmpc(
@@ -154,9 +163,11 @@ def _controller(task: dict, params, constraints):
 
 
 def run_case(task: dict) -> dict:
-    """One Monte Carlo run -> a row (units in the names)."""
+    """One Monte Carlo run -> a row (units in the names; ``solve_ms_*`` on the deadline clock:
+    modelled under "model"; ``wall_s`` the host's)."""
     from ..limits import check_run_size
     from ..simulation import Wind, simulate
+    from ..simulation.flight import compute_times_ms
     from ..simulation.manoeuvres import get_manoeuvre
     from ..vehicle.mismatch import Mismatch
     from ..vehicle.parameters import load_constraints, load_params
@@ -187,6 +198,9 @@ def run_case(task: dict) -> dict:
     success_m = float(task.get("success_m", 0.3))
     airborne = bool(not m["ground_contact"] and z_end < -0.05)
     success = bool(m["finite"] and airborne and m["final_position_error_m"] <= success_m)
+    solve = compute_times_ms(res, task.get("clock", "model"))
+    solve = solve[np.isfinite(solve)]
+    solve = solve if solve.size else np.array([np.nan])
     return {
         "setting": task["setting"],
         "seed": int(task["seed"]),
@@ -207,8 +221,8 @@ def run_case(task: dict) -> dict:
         "charge_used_mah": m["charge_used_mah"],
         "energy_used_wh": m["energy_used_wh"],
         "peak_current_a": m["peak_current_a"],
-        "solve_ms_median": m["solve_ms_median"],
-        "solve_ms_p99": m["solve_ms_p99"],
+        "solve_ms_median": float(np.median(solve)),
+        "solve_ms_p99": float(np.percentile(solve, 99)),
         "fallback_steps": fb,
         "control_steps": len(res.controls),
         "fallback_events": len([e for e in events if e["mode"] == "fallback"]),
@@ -267,6 +281,7 @@ def check_request(req: StudyRequest) -> StudyRequest:
     """``req`` with its settings as a tuple and its study id (given, or derived from what
     defines the study), once its options are known to be valid."""
     from ..simulation.manoeuvres import get_manoeuvre
+    from ..supervisor.config import CLOCK_CHOICES
     from .executors import parse_executor
     from .store import check_study_id
 
@@ -280,15 +295,21 @@ def check_request(req: StudyRequest) -> StudyRequest:
     soc = req.initial_soc
     if isinstance(soc, tuple) and soc[0] > soc[1]:
         raise InputError(f"--initial-soc-range: expected LO <= HI, got {soc[0]:g} {soc[1]:g}")
+    if req.clock not in CLOCK_CHOICES:
+        raise InputError(f"--clock: expected one of {', '.join(CLOCK_CHOICES)}, got {req.clock!r}")
+    if req.draw is not None and (not isinstance(req.draw, int) or req.draw < 0):
+        raise InputError(f"--draw: expected a draw's seed (an integer >= 0), got {req.draw!r}")
     parse_executor(req.executor)
     get_manoeuvre(req.manoeuvre)
     soc_values = soc if isinstance(soc, tuple) else (soc,)
+    # a draw alone is a study of its own: it flies again rather than reading the full study's
     study_id = check_study_id(
         req.study_id
         or f"robust-{req.manoeuvre}-{'sup' if req.supervisor else 'nosup'}-w{req.w_energy:g}"
         f"-i{req.integral_gain_per_s:g}-wind{req.wind_max_mps:g}-{req.clock}"
+        + (f"-c{req.compute_ms:g}" if req.compute_ms is not None else "")
         + (f"-soc{'-'.join(f'{v:g}' for v in soc_values)}" if soc is not None else "")
-        + f"-s{req.seed0}"
+        + (f"-draw{req.draw}" if req.draw is not None else f"-s{req.seed0}")
     )
     return dataclasses.replace(req, settings=settings, study_id=study_id)
 
@@ -307,12 +328,21 @@ def run_study(req: StudyRequest, out_dir) -> StudyResult:
              "success_m": req.success_m}  # fmt: skip
     if soc is not None:  # absent by default: the ids of earlier studies stay valid
         extra["initial_soc"] = list(soc) if isinstance(soc, tuple) else soc
-    tasks = default_tasks(req.runs, manoeuvre=req.manoeuvre, settings=req.settings,
-                          w_energy=req.w_energy, supervisor=req.supervisor, seed0=req.seed0,
+    if req.compute_ms is not None:  # likewise
+        extra["compute_ms"] = req.compute_ms
+    # the draw alone: the task of its seed, as the full study builds it (same id, same entries)
+    runs, seed0 = (1, req.draw) if req.draw is not None else (req.runs, req.seed0)
+    tasks = default_tasks(runs, manoeuvre=req.manoeuvre, settings=req.settings,
+                          w_energy=req.w_energy, supervisor=req.supervisor, seed0=seed0,
                           **extra)  # fmt: skip
-    definition = {"manoeuvre": req.manoeuvre, "w_energy": req.w_energy,
-                  "supervisor": "sup" if req.supervisor else "nosup", **extra,
-                  "seed0": req.seed0}  # fmt: skip
+    definition = {
+        "manoeuvre": req.manoeuvre,
+        "w_energy": req.w_energy,
+        "supervisor": "sup" if req.supervisor else "nosup",
+        **extra,
+        "seed0": seed0,
+        **({"draw": req.draw} if req.draw is not None else {}),
+    }
     store = ResultStore(out_dir, req.study_id, definition)
     wall = time.perf_counter()
     rows = run_tasks(run_case, tasks, executor=req.executor, workers=req.workers, store=store,
@@ -320,19 +350,23 @@ def run_study(req: StudyRequest, out_dir) -> StudyResult:
     wall = time.perf_counter() - wall
     errors = [r for r in rows if "error" in r]
     good = [r for r in rows if "error" not in r]
-    summary = study_summary(req, good, errors, wall)
-    with staged_folder(store.folder) as tmp:  # both files or neither; the store beside them stays
+    summary = study_summary(req, good, errors)
+    timing = {"wall_s": wall, "executor": req.executor}
+    with staged_folder(store.folder) as tmp:  # all files or none; the store beside them stays
         if good:
             import pandas as pd
 
             write_csv(tmp / "robustness_runs.csv", pd.DataFrame(good))
         write_json(tmp / "summary.json", summary)
-    return StudyResult(summary, store.folder, good, errors)
+        write_json(tmp / "timing.json", timing)
+    return StudyResult(summary, store.folder, good, errors, timing)
 
 
-def study_summary(req: StudyRequest, good: list, errors: list, wall_s: float) -> dict:
+def study_summary(req: StudyRequest, good: list, errors: list) -> dict:
     """``summary.json``: the headline setting's (energy-aware when flown) rates and charge
-    quantiles, the cell-voltage minimum, per-setting summaries (:func:`summarise`), errors."""
+    quantiles, the cell-voltage minimum, per-setting summaries (:func:`summarise`: the
+    failures name their draws' seeds), errors, the deadline clock. Nothing of the host's: under
+    the "model" clock the same study gives the same bytes (the wall time is ``timing.json``)."""
     per = summarise(good)
     head = per.get("energy") or per[req.settings[0]] if per else {}
     return {
@@ -350,6 +384,7 @@ def study_summary(req: StudyRequest, good: list, errors: list, wall_s: float) ->
         "cutoff_crossings": sum(len(v["cutoff_crossings"]) for v in per.values()),
         "settings": per,
         "errors": [{"task_id": r["task_id"], "error": r["error"]} for r in errors],
-        "wall_s": wall_s,
         "executor": req.executor,
+        "clock": req.clock,
+        "draw": req.draw,
     }

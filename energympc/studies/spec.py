@@ -11,7 +11,7 @@ from ..errors import InputError
 from ..limits import check_task_count
 from .measures import MEASURES
 
-METHODS = ("weights", "epsilon")
+METHODS = ("weights", "epsilon", "budget")
 CONTROLLERS = ("nmpc", "pid")
 #: the keys of a sweep file (the flags of ``energympc pareto`` override them)
 SWEEP_KEYS = {"manoeuvres", "method", "points", "measure", "weights", "nmpc", "mode",
@@ -21,7 +21,8 @@ SWEEP_KEYS = {"manoeuvres", "method", "points", "measure", "weights", "nmpc", "m
 @dataclass
 class StudySpec:
     """What a Pareto study runs (everything that changes its numbers; the store checks it):
-    ``manoeuvre`` id, ``method`` ("weights": energy weight sweep; "epsilon": current cap [A]),
+    ``manoeuvre`` id, ``method`` ("weights": energy weight sweep; "epsilon": current cap [A];
+    "budget": energy budget of the flight [Wh], :mod:`energympc.control.budget`),
     ``points`` (>= 3), ``measure`` ("charge" [mAh], "soc" [%], "energy" [Wh]), optional explicit
     ``weights`` in [0, 1), the controller and solver, NMPC overrides, input files, seed.
 
@@ -59,6 +60,9 @@ class StudySpec:
                 f"{source}: key 'points': expected an integer >= 3, got {self.points!r}"
             )
         check_task_count(self.points, "points", f"{source}: key 'points'")
+        if self.method == "budget" and self.measure != "energy":
+            raise InputError(f"{source}: key 'measure': method 'budget' expected 'energy' (a "
+                             f"budget in Wh), got {self.measure!r}")  # fmt: skip
         if self.controller not in CONTROLLERS:
             raise InputError(f"{source}: key 'controller': expected one of {CONTROLLERS}")
         if self.weights is not None:

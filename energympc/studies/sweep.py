@@ -114,6 +114,8 @@ def run_study(
         track, heavy, scales, rows, n_anchor_runs = _sweep(spec, base, params, common)
     df = pd.DataFrame(rows)
     summary = summarise_front(df, spec)
+    if spec.method == "budget":
+        summary["budget_front"] = budget_front(df)
     summary["scales"] = scales
     summary["anchors"] = {"tracking_only": brief(track), "energy_heavy": brief(heavy)}
     summary["n_runs_total"] = len(df) + n_anchor_runs
@@ -130,8 +132,8 @@ def _sweep(spec: StudySpec, base: dict, params, common: dict):
                                           "weight": 0.0}], desc="anchor", **common))  # fmt: skip
     prov = provisional_scales(track, spec, params)
     n_anchor_runs = 0
-    if spec.method == "epsilon" and spec.controller != "nmpc":
-        raise InputError("pareto: method 'epsilon' needs the nmpc controller (a throttle cap)")
+    if spec.method in ("epsilon", "budget") and spec.controller != "nmpc":
+        raise InputError(f"pareto: method '{spec.method}' needs the nmpc controller")
     if spec.controller == "nmpc" and spec.method == "weights":
         cands = [{**base, "task_id": f"anchor-{i}", "kind": "anchor", "weight": w, **prov}
                  for i, w in enumerate(HEAVY_CANDIDATES)]  # fmt: skip
@@ -148,7 +150,7 @@ def _sweep(spec: StudySpec, base: dict, params, common: dict):
                 heavy = usable[0]
                 break
         heavy = heavy or got[-1]
-    else:  # epsilon (needs no weights) or a controller without energy weights (PID)
+    else:  # epsilon, budget (need no weights) or a controller without energy weights (PID)
         heavy = track
     scales = scales_from_anchors(track, heavy)
     scales["heavy_anchor_weight_provisional"] = heavy["weight"]
@@ -169,6 +171,9 @@ def _sweep(spec: StudySpec, base: dict, params, common: dict):
         }
         if spec.method == "weights":
             t["weight"] = float(w)
+        elif spec.method == "budget":
+            t["weight"] = 0.0
+            t["budget_wh"] = budget_value(i, len(sweep), track, spec, params)
         else:
             t["weight"] = 0.0
             t["eps"] = epsilon_value(i, len(sweep), track, params)
@@ -187,6 +192,37 @@ def epsilon_value(i: int, n: int, track_row: dict, params) -> float | None:
     lo = hover_use(params, 1.0)["hover_current_a"] + EPS_FLOOR_A
     hi = max(float(track_row["peak_current_a"]), lo)
     return float(hi - (hi - lo) * i / (n - 1))
+
+
+def budget_value(i: int, n: int, track_row: dict, spec: StudySpec, params) -> float:
+    """Energy budget [Wh] of point ``i`` of ``n`` (i >= 1; p000 is the tracking-only run, no
+    budget): equal steps from the tracking-only run's energy down to the open-loop optimum's
+    (:func:`~.comparisons.cached_optimum`, 25 intervals) at i = n - 1."""
+    from .comparisons import cached_optimum
+
+    man = manoeuvre_for(spec.manoeuvre, spec.manoeuvres_file)
+    soc = float(params.battery["initial_soc_pct"])
+    lo = cached_optimum(man, params, soc, 25)["energy_wh"]
+    hi = float(track_row["energy_wh"])
+    if lo is None:
+        raise InputError(f"pareto: method 'budget': the open-loop optimum of "
+                         f"'{spec.manoeuvre}' found no feasible point")  # fmt: skip
+    lo = min(float(lo), hi)
+    return float(hi - (hi - lo) * i / (n - 1))
+
+
+def budget_front(df: pd.DataFrame) -> dict:
+    """The budget sweep's front: the points by budget (p000, no budget, last), and whether the
+    tracking RMS never rises as the budget grows (``monotone``; ``rms_rises``: the rises [m])."""
+    by = df.assign(_b=df["budget_wh"].fillna(np.inf)).sort_values("_b")
+    rms = by["tracking_rms_m"].to_numpy(float)
+    rises = [float(d) for d in np.diff(rms) if d > 0.0]
+    return {"monotone": not rises, "rms_rises_m": rises,
+            "budget_wh": [None if not np.isfinite(b) else float(b) for b in by["_b"]],
+            "energy_used_wh": by["energy_wh"].astype(float).tolist(),
+            "tracking_rms_m": rms.tolist(),
+            "budget_held": [None if h is None or h != h else bool(h)
+                            for h in by["budget_held"]]}  # fmt: skip
 
 
 def _ok(rows: list[dict]) -> list[dict]:

@@ -3,6 +3,7 @@ period or of an unexpected exception (:class:`Event`)."""
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -11,6 +12,10 @@ NMPC, FALLBACK, LANDED = "nmpc", "fallback", "landed"
 # ~0.1 ms system call (14 ms under load), which would dominate a 0.5 ms control step; the
 # controller runs in one thread, so the process clock measures the same computation.
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+# What a step's computation time [ms] can come from: "model" (default: its own work, priced by
+# SupervisorConfig's compute_* constants, so a simulated flight does not depend on the host)
+# or the host's clocks above (the flight then depends on the host's timing).
+CLOCK_CHOICES = ("model", *CLOCKS)
 # Default margin of the supervisor's voltage trigger over the pack's cut-off [V per cell]: a 20 %
 # error of the model's R0 (6.25 mOhm per cell, fitted on a 25 % SOC grid) at a 40 A peak moves the
 # loaded cell voltage by 0.05 V; the plan is the nominal model's, so the trigger keeps that much
@@ -20,7 +25,7 @@ V_MARGIN_CELL_V = 0.05
 # the plan's nodes to rounding, and the trigger compares the same plan with "<".
 NMPC_HEADROOM_V = 0.005
 # keys of the primary controller's step info the supervisor passes through unchanged
-PRIMARY_KEYS = ("throttle_cap", "battery_slack_v", "battery_slack_a")
+PRIMARY_KEYS = ("throttle_cap", "battery_slack_v", "battery_slack_a", "v_cell_plan_min")
 
 
 @dataclass
@@ -31,15 +36,35 @@ class SupervisorConfig:
 
     Example::
 
-        cfg = SupervisorConfig(clock="cpu", battery_reserve_pct=30.0)
+        cfg = SupervisorConfig(battery_reserve_pct=30.0)  # clock "model": reproducible
+        fixed = SupervisorConfig(compute_base_ms=5.0, compute_per_sqp_iteration_ms=0.0,
+                                 compute_per_qp_iteration_ms=0.0)  # a fixed 5 ms latency
         ctrl = build_supervised(params, constraints, build_nmpc(params, constraints), config=cfg)
     """
 
     control_period_s: float = 0.02
-    # What a solve's duration is measured with: "wall" (time.perf_counter, what a dedicated
-    # flight computer sees) or "cpu" (this thread's CPU time: the controller's own computation,
-    # unaffected by other processes sharing the machine; used by the Monte Carlo study).
-    clock: str = "wall"
+    # What a step's computation time (the deadline check and the command's release time) comes
+    # from: "model" (default: the cost model below, from the step's own work: identical runs
+    # fly identically on any host), "wall" (time.perf_counter, what a dedicated flight computer
+    # sees) or "cpu" (the process's CPU time: the computation without the preemption of other
+    # processes). With "wall" or "cpu" a simulated flight depends on the host's timing.
+    clock: str = "model"
+    # The cost model, t_ms = base + per_sqp_iteration * iterations + per_qp_iteration *
+    # qp_iterations (+ injected latency) for the primary's step (the embedded NMPC's info;
+    # an info without the counts is priced as one RTI iteration with one QP iteration),
+    # plus supervisor_ms for the supervisor's own work and fallback_ms when the PID runs.
+    # A fixed latency is the model with both per-iteration terms 0. Fitted to the process CPU
+    # time on the development machine (2-core AMD EPYC VM, load ~1-2; benchmarks/
+    # bench_compute_model.py): 2000 supervised RTI steps of four manoeuvres (always 1 SQP
+    # iteration, 1-5 QP iterations: median 0.85 ms, slope 0.13 ms a QP iteration) and 160 cold
+    # starts (median 29.5 SQP and 40 QP iterations in 22.3 ms) give 0.60 ms an SQP iteration
+    # (a linearisation, its condensing and line search) and 0.13 ms fixed (Python and ctypes);
+    # the supervisor's own work took 0.11 ms, a PID step 0.75 ms.
+    compute_base_ms: float = 0.13
+    compute_per_sqp_iteration_ms: float = 0.60
+    compute_per_qp_iteration_ms: float = 0.13
+    compute_supervisor_ms: float = 0.11
+    compute_fallback_ms: float = 0.75
     deadline_fraction: float = 0.8  # the NMPC's command must be ready 0.8 T after the sample
     rearm_after: int = 10  # consecutive healthy, consistent shadow solves before re-arming
     blend_s: float = 0.04  # bumpless blend from the last command after a switch
@@ -81,6 +106,24 @@ class SupervisorConfig:
     @property
     def deadline_ms(self) -> float:
         return self.deadline_fraction * self.control_period_s * 1e3
+
+    def modelled_primary_ms(self, info: dict) -> float:
+        """Modelled computation time [ms] of the primary's step with ``info``: base + per SQP
+        iteration x ``iterations`` + per QP iteration x ``qp_iterations`` (the injected latency
+        is added by the caller). A count that is absent or not finite counts as 1 (one RTI
+        iteration, one active-set pass): a failed step still did its work."""
+        return (self.compute_base_ms
+                + self.compute_per_sqp_iteration_ms * _count(info.get("iterations"))
+                + self.compute_per_qp_iteration_ms * _count(info.get("qp_iterations")))  # fmt: skip
+
+
+def _count(v) -> float:
+    """An iteration count of a step's info; 1 when absent or not a finite number >= 0."""
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return 1.0
+    return v if math.isfinite(v) and v >= 0 else 1.0
 
 
 @dataclass

@@ -20,10 +20,28 @@ from ..vehicle.model import IDF, IDFDIFF, ISOC, NX, get_model, hover_trim
 from ..vehicle.model import param_vector as _param_vector
 from ..vehicle.parameters import Constraints, Params, load_constraints
 from .checks import BatteryCheck, EstimateCheck, PlanCheck, PrimaryCheck
-from .config import CLOCKS, FALLBACK, LANDED, NMPC, PRIMARY_KEYS, Event, SupervisorConfig
+from .config import (
+    CLOCK_CHOICES,
+    CLOCKS,
+    FALLBACK,
+    LANDED,
+    NMPC,
+    PRIMARY_KEYS,
+    Event,
+    SupervisorConfig,
+)
 from .kernels import PlanNumbers, StepKernels
 from .modes import ModeMachine
 from .shaping import ReferenceShaper, landing_time_s
+
+
+def _check_cost_model(cfg: SupervisorConfig) -> None:
+    """The cost model's constants [ms] are finite and >= 0."""
+    for k in ("compute_base_ms", "compute_per_sqp_iteration_ms", "compute_per_qp_iteration_ms",
+              "compute_supervisor_ms", "compute_fallback_ms"):  # fmt: skip
+        v = getattr(cfg, k)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"SupervisorConfig.{k}: expected a finite time >= 0 [ms], got {v!r}")
 
 
 def _finite(a: np.ndarray) -> bool:
@@ -35,8 +53,9 @@ def _finite(a: np.ndarray) -> bool:
 @dataclass(slots=True)
 class _Primary:
     """One period's step of the primary controller: its command and info, faults, time on the
-    deadline clock (+ injected latency) [ms], its own wall time [s] (not the supervisor's
-    work), and the checks' numbers of its plan (:class:`.kernels.PlanNumbers`, None without)."""
+    deadline clock (modelled or measured, + injected latency) [ms], its own wall time [s] (not
+    the supervisor's work), and the checks' numbers of its plan (:class:`.kernels.PlanNumbers`,
+    None without)."""
 
     u: np.ndarray | None = None
     info: dict = field(default_factory=dict)
@@ -56,6 +75,11 @@ class Supervisor:
     :meth:`events` lists the fallback periods (start [s], reason, duration [s]) and unexpected
     exceptions (with traceback). The numeric work of a period runs in two compiled calls
     (:mod:`.kernels`); ``compiled=False`` calls the same CasADi functions instead (slower).
+
+    The deadline clock: by default (``config.clock == "model"``) a step's computation time is
+    modelled from its own work (:meth:`SupervisorConfig.modelled_primary_ms`), so a flight does
+    not depend on the host; "wall" / "cpu" measure it on the host; ``clock`` (a callable
+    returning seconds) replaces the measurement, for exact tests of the timing logic.
 
     Example::
 
@@ -83,10 +107,12 @@ class Supervisor:
         self.u_trim = np.clip(hover_trim(self.pv), self.lo, self.hi)
         self.comp = DelayCompensator(params, cfg.delay_s, cfg.delay_max_step_s)
         self.name = f"supervised {getattr(primary, 'name', 'nmpc')}"
-        if cfg.clock not in CLOCKS:
-            raise ValueError(f"SupervisorConfig.clock: expected one of {sorted(CLOCKS)}")
-        # seconds; injectable so that tests of the timing logic are exact
-        self.clock = clock or CLOCKS[cfg.clock]
+        if cfg.clock not in CLOCK_CHOICES:
+            raise ValueError(f"SupervisorConfig.clock: expected one of {', '.join(CLOCK_CHOICES)}"
+                             f", got {cfg.clock!r}")  # fmt: skip
+        _check_cost_model(cfg)
+        # seconds; injectable so that tests of the timing logic are exact. None: the model.
+        self.clock = clock or (None if cfg.clock == "model" else CLOCKS[cfg.clock])
         # the parts
         self.estimate = EstimateCheck(cfg, self.comp.propagate)
         self.check_primary = PrimaryCheck(cfg, self.lo, self.hi, self.z_max_m)
@@ -156,7 +182,7 @@ class Supervisor:
         if self.cfg.preflight_init and not self._initialised:
             self._preflight(t, x_meas, reference)
         own0 = time.perf_counter()
-        wall0 = self.clock()
+        wall0 = self.clock() if self.clock is not None else 0.0
         x, est_faults, x_hat, x_next = self._estimate(t, x_meas)
         ref = self.shaper.safe(t, reference)
         if "nonfinite_state" not in est_faults:  # no primary step without a finite estimate
@@ -173,7 +199,12 @@ class Supervisor:
             self._hand_over(t, x, ref, u_last.copy())
 
         u, status, info_f, fallback_s = self._command(t, x, ref, p.u, faults)
-        step_ms = (self.clock() - wall0) * 1e3 + p.injected_ms
+        if self.clock is None:  # the model: the supervisor's work, the primary's, the PID's
+            fallback_ran = self.modes.mode not in (NMPC, LANDED)
+            step_ms = (self.cfg.compute_supervisor_ms + p.elapsed_ms
+                       + (self.cfg.compute_fallback_ms if fallback_ran else 0.0))  # fmt: skip
+        else:
+            step_ms = (self.clock() - wall0) * 1e3 + p.injected_ms
         latency_ms = self._release_ms(step_ms, p)
         self.comp.record(t, u, latency_ms * 1e-3)
 
@@ -224,10 +255,13 @@ class Supervisor:
             t_hat = t + self.comp.delay_s
         ref_n = self.shaper.for_primary(ref)
         own = time.perf_counter()
-        w0 = self.clock()
+        w0 = self.clock() if self.clock is not None else 0.0
         u, info, exc_faults = self._primary_step(t_hat, x_hat, ref_n, t)
         injected = float(info.get("injected_latency_ms", 0.0))
-        elapsed_ms = (self.clock() - w0) * 1e3 + injected
+        if self.clock is None:
+            elapsed_ms = self.cfg.modelled_primary_ms(info) + injected
+        else:
+            elapsed_ms = (self.clock() - w0) * 1e3 + injected
         wall_s = time.perf_counter() - own
         plan = self.kernels.plan(x, info, self.comp.history.last, u)
         faults = exc_faults  # the step raised: nothing else to check
