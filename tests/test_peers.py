@@ -15,8 +15,10 @@ from energympc.bench.acados import (
     AcadosPeer,
     PeerInstallError,
     ensure_venv,
+    sweep_configs,
 )
 from energympc.bench.case import benchmark_case
+from energympc.bench.peer_sweep import choose_fastest
 from energympc.bench.peers import run_peer_bench
 from energympc.cli import main
 from energympc.control.nmpc import NMPCConfig, NMPCController
@@ -87,7 +89,7 @@ def test_side_by_side_bench(case, peer):
     """The runner of `energympc bench --peers` on a short loop: every figure is there and sane."""
     cfg, params, x0, ref = case
     r = run_peer_bench(cfg, params, x0, ref, duration_s=0.3, passes=1, peer=peer,
-                       converged_stride=5)  # fmt: skip
+                       converged_stride=5, sweep_passes=1)  # fmt: skip
     assert r["u0_agree_1e-4_at_each_others_optimum"]
     # both converged SQPs from the same warm start in flight (t = 0.1 and 0.2 s of the
     # pitch recovery): the same optimum, first control to 1e-4
@@ -104,6 +106,61 @@ def test_side_by_side_bench(case, peer):
     # scaling in the peer formulation would not)
     assert r["acados_closed_loop_cost"] == pytest.approx(r["energympc_closed_loop_cost"], rel=0.2)
     assert r["versions"]["acados_venv"]["casadi"].startswith("3.")
+    # the sweep: every configuration the peer built is reported, qpOASES either ran or is said
+    # to be unavailable with a reason, and the head-to-head figures are those of the fastest
+    a = r["acados"]
+    assert set(a["configs"]) == set(peer.configs)
+    assert "fc_qpoases" in a["configs"] or a["unavailable"]["fc_qpoases"]
+    assert set(a["sweep"]["configs_swept"]) == set(peer.configs) | set(a["unavailable"])
+    cost_e = r["energympc_closed_loop_cost"]
+    for name, c in a["configs"].items():
+        assert c["steps_timed"] == 14, name
+        assert 0 < c["rti_ms_median"] <= c["rti_ms_p90"] <= c["rti_ms_p99"] < 1e3, name
+        assert c["closed_loop_cost_rel_diff"] == pytest.approx(c["closed_loop_cost"] / cost_e - 1)
+        assert c["within_1pct"] == (abs(c["closed_loop_cost_rel_diff"]) <= 0.01)
+    assert a["fastest"] == choose_fastest(a["configs"])[0]
+    assert a["fastest_by_cpu"] == choose_fastest(a["configs"], "rti_cpu_ms_median")[0]
+    assert r["acados_closed_loop_cost"] == a["configs"][a["fastest"]]["closed_loop_cost"]
+    assert r["ratio_vs_fastest"] == r["ratio"]
+    assert r["target_ratio"] == 0.2
+    assert "-O3" in a["compile_flags"] and "-march=native" in a["compile_flags"]
+    assert "-O3" in r["energympc_compile_flags"] and "-march=native" in r["energympc_compile_flags"]
+
+
+def test_sweep_covers_the_qp_solvers_and_hpipm_modes():
+    """Issue 18, Build 6: partial condensing with cond_N = N, 5, 1, full condensing HPIPM, each
+    in the four HPIPM modes, and full-condensing qpOASES; --quick: three of them."""
+    full = sweep_configs(25)
+    assert len(full) == len({c["name"] for c in full}) == 17
+    hpipm = {(c["qp_solver"], c.get("qp_solver_cond_N"), c["hpipm_mode"]) for c in full
+             if "HPIPM" in c["qp_solver"]}  # fmt: skip
+    modes = ("BALANCE", "SPEED", "SPEED_ABS", "ROBUST")
+    want = {("PARTIAL_CONDENSING_HPIPM", n, m) for n in (25, 5, 1) for m in modes}
+    assert hpipm == want | {("FULL_CONDENSING_HPIPM", None, m) for m in modes}
+    assert [c for c in full if c["qp_solver"] == "FULL_CONDENSING_QPOASES"] == [
+        {"name": "fc_qpoases", "qp_solver": "FULL_CONDENSING_QPOASES"}
+    ]
+    quick = sweep_configs(25, quick=True)
+    assert [c["name"] for c in quick] == ["pc_hpipm_n25_balance", "fc_hpipm_balance",
+                                          "fc_qpoases"]  # fmt: skip
+    assert {c["name"] for c in quick} <= {c["name"] for c in full}
+
+
+def _cfg(ms, within=True, fails=0, failed_steps=0):
+    return {"rti_ms_median": ms, "within_1pct": within, "closed_loop_failures": fails,
+            "failed_steps": failed_steps}  # fmt: skip
+
+
+def test_the_fastest_is_within_1pct_and_never_failed():
+    """A faster configuration off by more than 1 % or with a failed step is passed over; with
+    none within 1 %, the fastest sound one is taken and counted as 0 eligible."""
+    configs = {"slow": _cfg(3.0), "off": _cfg(1.0, within=False), "failed": _cfg(0.5, fails=1),
+               "qp_fail": _cfg(0.7, failed_steps=2), "ok": _cfg(2.0)}  # fmt: skip
+    assert choose_fastest(configs) == ("ok", 2)
+    configs["ok"]["rti_cpu_ms_median"], configs["slow"]["rti_cpu_ms_median"] = 2.0, 1.5
+    assert choose_fastest(configs, "rti_cpu_ms_median") == ("slow", 2)
+    del configs["ok"], configs["slow"]
+    assert choose_fastest(configs) == ("off", 0)
 
 
 def test_unavailable_peer_exits_2_with_one_line(monkeypatch, tmp_path, capsys):

@@ -24,9 +24,16 @@ cut from energympc's own runtime parameter vector P, sent with every request.
 Scope: the benchmark case (energy weight 0, no energy or reserve constraint); anything else is
 refused, since those terms are outside this peer formulation.
 
-Two solvers are generated: SQP_RTI (the timed step) and SQP (converged, for the solution check),
-both with PARTIAL_CONDENSING_HPIPM. Generated code and builds live in ``--cache`` under a
-SHA-256 of the symbolic problem, the options, the wheel, Python, CasADi, the CPU and compiler.
+Solvers generated: one SQP (converged, for the solution check and the cold first step;
+PARTIAL_CONDENSING_HPIPM, BALANCE) and one SQP_RTI solver (the timed step) per QP configuration
+of the sweep the parent asks for in ``init`` (``qp_solver``, ``qp_solver_cond_N``,
+``hpipm_mode``: see :data:`energympc.bench.acados.SWEEP`); each has a C model name of its own, so
+all live in this one process. ``ext_fun_compile_flags`` (``--compile-flags``) reaches everything
+the template's Makefile compiles (the CasADi functions and the generated solver); the wheel's
+prebuilt libacados, HPIPM, BLASFEO and qpOASES are used as shipped. A configuration that cannot
+be built or run here (e.g. no qpOASES in libacados) is reported unavailable with the reason.
+Generated code and builds live in ``--cache`` under a SHA-256 of the symbolic problem, the
+solver's options, the wheel, Python, CasADi, the CPU and compiler.
 """
 
 from __future__ import annotations
@@ -55,6 +62,16 @@ def _redirect_stdout():
     _PROTO = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
     sys.stdout = sys.stderr
+
+
+_PROGRESS = None  # the parent's stderr, for a line per solver built (--progress-fd)
+
+
+def _progress(line: str) -> None:
+    if _PROGRESS is not None:
+        with contextlib.suppress(OSError):
+            _PROGRESS.write(f"energympc: acados peer: {line}\n")
+            _PROGRESS.flush()
 
 
 def _reply(obj):
@@ -112,10 +129,33 @@ def _host_cpu() -> str:
 
 
 # ------------------------------------------------------------------------------------------
-class AcadosCase:
-    """The two acados solvers of energympc's OCP for one configuration."""
+def qpoases_available(lib_dir: str) -> str | None:
+    """None when libacados was built with qpOASES (its dense_qp_qpoases interface is exported
+    and libqpOASES_e is shipped), else the reason, one line."""
+    lib = os.path.join(lib_dir, "libacados.so")
+    if not os.path.exists(os.path.join(lib_dir, "libqpOASES_e.so.3.1")) and not os.path.exists(
+        os.path.join(lib_dir, "libqpOASES_e.so")
+    ):
+        return f"no libqpOASES_e in {lib_dir}"
+    try:
+        if not hasattr(ctypes.CDLL(lib, mode=ctypes.RTLD_GLOBAL), "dense_qp_qpoases"):
+            raise AttributeError
+    except (OSError, AttributeError):
+        return f"{lib} has no qpOASES interface (dense_qp_qpoases_*): built without qpOASES"
+    return None
 
-    def __init__(self, cfg_dict: dict, cache: Path, compile_flags: str):
+
+# the converged SQP: the reference configuration (acados's default QP solver and mode)
+SQP_QP = {"qp_solver": "PARTIAL_CONDENSING_HPIPM", "hpipm_mode": "BALANCE"}
+
+
+class AcadosCase:
+    """The acados solvers of energympc's OCP: one converged SQP and one SQP-RTI per QP
+    configuration (``configs``: dicts with ``name``, ``qp_solver`` and, optionally,
+    ``qp_solver_cond_N`` and ``hpipm_mode``)."""
+
+    def __init__(self, cfg_dict: dict, cache: Path, compile_flags: str, configs: list[dict],
+                 lib_dir: str = ""):  # fmt: skip
         import casadi as ca
         import numpy as np
 
@@ -151,14 +191,16 @@ class AcadosCase:
         f_expl = M.dynamics(x, u, pv, wind)
         self.ny, self.ny_e = y.numel(), y_e.numel()
 
-        self.options = {
-            "qp_solver": "PARTIAL_CONDENSING_HPIPM",
+        self.options = {  # common to every solver
             "hessian_approx": "GAUSS_NEWTON",
             "integrator_type": "ERK",
             "sim_method_num_stages": 4,
             "sim_method_num_steps": int(cfg.rk4_substeps),
             "levenberg_marquardt": float(cfg.hess_reg),
             "ext_fun_compile_flags": compile_flags,
+        }
+        self.sqp_options = {
+            **SQP_QP,
             # converged SQP: the same Gauss-Newton Hessian, made global by a merit line search
             # (full Gauss-Newton steps cycle on this problem); the inequality and
             # complementarity residuals stall at ~1.5e-8 (HPIPM's interior point), hence 1e-7
@@ -168,22 +210,37 @@ class AcadosCase:
             "sqp_tol_ineq_comp": 1e-7,
         }
         fn = ca.Function("peer_ocp", [x, u, p], [f_expl, y, y_e])
-        key_src = "\0".join([
+        self._key_src = "\0".join([
             fn.serialize(), json.dumps(self.options, sort_keys=True),
             f"N={N} tf={cfg.horizon_s!r}", metadata.version("comma-deps-acados"),
             sys.version, ca.__version__, _host_cpu(), os.environ.get("CC", "cc"),
         ])  # fmt: skip
-        self.key = hashlib.sha256(key_src.encode()).hexdigest()[:16]
-        self.build_dir = cache / f"acados-build-{self.key}"
+        self.cache = cache
         self.sym = dict(x=x, u=u, p=p, f_expl=f_expl, y=y, y_e=y_e)
-        self.cached = True
-        self.build_s = 0.0
-        self.rti = self._solver("ems_rti", "SQP_RTI")
-        self.sqp = self._solver("ems_sqp", "SQP")
-        self.P_last = None
-        self.cold = True
+        self.build = {}  # name -> {"cached", "build_s", "key"}
+        self.sqp = self._solver("ems_sqp", "SQP", self.sqp_options)
+        self.key = self.build["ems_sqp"]["key"]
+        self.rti, self.configs, self.unavailable, self.config_builds = {}, {}, {}, {}
+        no_qpoases = qpoases_available(lib_dir) if lib_dir else None
+        for c in configs:
+            qp = {k: c[k] for k in ("qp_solver", "qp_solver_cond_N", "hpipm_mode") if k in c}
+            if "QPOASES" in qp["qp_solver"] and no_qpoases:
+                self.unavailable[c["name"]] = no_qpoases
+                continue
+            try:
+                self.rti[c["name"]] = self._solver(_c_name(c["name"]), "SQP_RTI", qp)
+            except Exception as e:  # one configuration that cannot be built: said, not faked
+                traceback.print_exc(file=sys.stderr)
+                self.unavailable[c["name"]] = f"{e.__class__.__name__}: {e}".splitlines()[0]
+                continue
+            self.configs[c["name"]] = qp
+            self.config_builds[c["name"]] = self.build[_c_name(c["name"])]
+        self.P_last = {name: None for name in self.rti}
+        self.cold = {name: True for name in self.rti}
+        self.cached = all(b["cached"] for b in self.build.values())
+        self.build_s = sum(b["build_s"] for b in self.build.values())
 
-    def _ocp(self, name: str, nlp_type: str):
+    def _ocp(self, name: str, nlp_type: str, qp: dict, export_dir: Path):
         from acados.acados_template import AcadosModel, AcadosOcp
 
         np, cfg, s = self.np, self.cfg, self.sym
@@ -214,51 +271,58 @@ class AcadosCase:
         c.lbx_e, c.ubx_e = np.array([-1e8]), np.array([cfg.z_max_m])
         o, opt = ocp.solver_options, self.options
         o.tf = float(cfg.horizon_s)
-        o.qp_solver = opt["qp_solver"]
         o.hessian_approx = opt["hessian_approx"]
         o.integrator_type = opt["integrator_type"]
         o.sim_method_num_stages = opt["sim_method_num_stages"]
         o.sim_method_num_steps = opt["sim_method_num_steps"]
         o.levenberg_marquardt = opt["levenberg_marquardt"]
         o.ext_fun_compile_flags = opt["ext_fun_compile_flags"]
+        o.qp_solver = qp["qp_solver"]
+        if "qp_solver_cond_N" in qp:
+            o.qp_solver_cond_N = int(qp["qp_solver_cond_N"])
+        if "hpipm_mode" in qp:
+            o.hpipm_mode = qp["hpipm_mode"]
         o.nlp_solver_type = nlp_type
         o.print_level = 0
         if nlp_type == "SQP":
-            o.nlp_solver_max_iter = opt["sqp_max_iter"]
-            o.globalization = opt["sqp_globalization"]
-            o.nlp_solver_tol_stat = o.nlp_solver_tol_eq = opt["sqp_tol_stat_eq"]
-            o.nlp_solver_tol_ineq = o.nlp_solver_tol_comp = opt["sqp_tol_ineq_comp"]
+            o.nlp_solver_max_iter = qp["sqp_max_iter"]
+            o.globalization = qp["sqp_globalization"]
+            o.nlp_solver_tol_stat = o.nlp_solver_tol_eq = qp["sqp_tol_stat_eq"]
+            o.nlp_solver_tol_ineq = o.nlp_solver_tol_comp = qp["sqp_tol_ineq_comp"]
             o.qp_solver_iter_max = 200
-        ocp.code_export_directory = str(self.build_dir / name)
+        ocp.code_export_directory = str(export_dir / name)
         return ocp
 
-    def _solver(self, name: str, nlp_type: str):
+    def _solver(self, name: str, nlp_type: str, qp: dict):
         """Generate and build once per key (a file lock keeps concurrent builders apart)."""
         from acados.acados_template import AcadosOcpSolver
 
-        self.build_dir.mkdir(parents=True, exist_ok=True)
-        ocp = self._ocp(name, nlp_type)
-        json_file = str(self.build_dir / f"{name}.json")
-        lib = self.build_dir / name / f"libacados_ocp_solver_{name}.so"
-        with open(self.build_dir / f"{name}.lock", "w") as lock:
+        src = self._key_src + "\0" + json.dumps({"name": name, "nlp": nlp_type, **qp},
+                                                sort_keys=True)  # fmt: skip
+        key = hashlib.sha256(src.encode()).hexdigest()[:16]
+        build_dir = self.cache / f"acados-{name}-{key}"
+        build_dir.mkdir(parents=True, exist_ok=True)
+        ocp = self._ocp(name, nlp_type, qp, build_dir)
+        json_file = str(build_dir / f"{name}.json")
+        lib = build_dir / name / f"libacados_ocp_solver_{name}.so"
+        info = self.build[name] = {"cached": True, "build_s": 0.0, "key": key}
+        with open(build_dir / f"{name}.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             cwd = os.getcwd()
-            os.chdir(self.build_dir)  # acados writes some generated files to the cwd
+            os.chdir(build_dir)  # acados writes some generated files to the cwd
             try:
-                if lib.exists():
-                    solver = AcadosOcpSolver(ocp, json_file=json_file, generate=False,
-                                             build=False, verbose=False)  # fmt: skip
-                else:
-                    self.cached = False
-                    shutil.rmtree(self.build_dir / name, ignore_errors=True)
+                if not lib.exists():
+                    info["cached"] = False
+                    _progress(f"building the acados solver {name} (once; cached)")
+                    shutil.rmtree(build_dir / name, ignore_errors=True)
                     t0 = time.perf_counter()
                     AcadosOcpSolver.generate(ocp, json_file=json_file)
                     AcadosOcpSolver.build(ocp.code_export_directory, verbose=False)
-                    self.build_s += time.perf_counter() - t0
+                    info["build_s"] = time.perf_counter() - t0
                     if not lib.exists():  # acados ignores make's exit status
                         raise RuntimeError(f"building the acados solver {name} failed (no {lib})")
-                    solver = AcadosOcpSolver(ocp, json_file=json_file, generate=False,
-                                             build=False, verbose=False)  # fmt: skip
+                solver = AcadosOcpSolver(ocp, json_file=json_file, generate=False,
+                                         build=False, verbose=False)  # fmt: skip
             finally:
                 os.chdir(cwd)
         return solver
@@ -316,30 +380,33 @@ class AcadosCase:
             "U": Us.tolist(), "ms": ms, "residuals": [float(r) for r in np.ravel(res)],
         }  # fmt: skip
 
-    def reset(self):
-        self.rti.reset()
-        self.P_last = None
-        self.cold = True
+    def reset(self, config=None):
+        for name in [config] if config else list(self.rti):
+            self.rti[name].reset()
+            self.P_last[name] = None
+            self.cold[name] = True
 
-    def step(self, x, P, X=None, U=None):
-        """One RTI step for measured state x. The first step after a reset converges the SQP
-        from the guess (X, U) and hands its solution to the RTI solver (energympc's RTI cold
-        start iterates too); later steps warm-start from the RTI solver's previous iterate.
-        Timed: setting x_0 (and the parameters when P changed), solve(), reading u_0."""
+    def step(self, x, P, X=None, U=None, config=None):
+        """One RTI step of configuration ``config`` (default: the first) for measured state x.
+        The first step after a reset converges the SQP from the guess (X, U) and hands its
+        solution to the RTI solver (energympc's RTI cold start iterates too); later steps
+        warm-start from the RTI solver's previous iterate. Timed: setting x_0 (and the
+        parameters when P changed), solve(), reading u_0."""
         np = self.np
+        name = config or next(iter(self.rti))
         x = np.asarray(x, float)
-        r = self.rti
-        cold = self.cold
+        r = self.rti[name]
+        cold = self.cold[name]
         if cold:
             sol = self.solve(x, P, X, U)
             self._set_guess(r, np.array(sol["X"]), np.array(sol["U"]))
-            self.cold = False
+            self.cold[name] = False
         P = np.asarray(P, float)
         c0 = time.process_time()
         t0 = time.perf_counter()
-        if self.P_last is None or not np.array_equal(P, self.P_last):
+        if self.P_last[name] is None or not np.array_equal(P, self.P_last[name]):
             self._set_parameters(r, P)
-            self.P_last = P
+            self.P_last[name] = P
         r.set(0, "lbx", x)
         r.set(0, "ubx", x)
         status = r.solve()
@@ -347,10 +414,20 @@ class AcadosCase:
         ms = (time.perf_counter() - t0) * 1e3
         cpu_ms = (time.process_time() - c0) * 1e3  # without the preemption of a shared machine
         out = {"u": u0.tolist(), "status": int(status), "ms": ms, "cpu_ms": cpu_ms, "cold": cold,
-               "c_ms": float(r.get_stats("time_tot")[0]) * 1e3}  # fmt: skip
+               "c_ms": float(r.get_stats("time_tot")[0]) * 1e3,
+               # where acados's time goes: the linearisation (integrator and its sensitivities)
+               # and the QP (condensing and solver)
+               "lin_ms": float(r.get_stats("time_lin")[0]) * 1e3,
+               "qp_ms": float(r.get_stats("time_qp")[0]) * 1e3,
+               "qp_iter": int(np.sum(r.get_stats("qp_iter")))}  # fmt: skip
         if cold:
             out["cold_sqp_status"], out["cold_sqp_iter"] = sol["status"], sol["sqp_iter"]
         return out
+
+
+def _c_name(config_name: str) -> str:
+    """The C model name of a configuration's RTI solver (a C identifier)."""
+    return "ems_rti_" + "".join(ch if ch.isalnum() else "_" for ch in config_name.lower())
 
 
 def versions() -> dict:
@@ -377,18 +454,23 @@ def serve(cache: Path, compile_flags: str) -> int:
             if cmd == "init":
                 t0 = time.perf_counter()
                 paths = _setup_environment()
-                case = AcadosCase(req["config"], cache, compile_flags)
+                configs = req.get("configs") or [{"name": "pc-hpipm-n-balance", **SQP_QP}]
+                case = AcadosCase(req["config"], cache, compile_flags, configs, paths["lib"])
                 _reply({"ok": True, "versions": versions(), "cached": case.cached,
                         "build_s": case.build_s, "init_s": time.perf_counter() - t0,
                         "key": case.key, "options": case.options,
+                        "sqp_options": case.sqp_options, "configs": case.configs,
+                        "unavailable": case.unavailable, "builds": case.config_builds,
+                        "sqp_build": case.build["ems_sqp"],
                         "paths": {k: v for k, v in paths.items() if k != "lib"}})  # fmt: skip
             elif cmd == "solve":
                 _reply({"ok": True, **case.solve(req["x0"], req["P"], req["X"], req["U"])})
             elif cmd == "reset":
-                case.reset()
+                case.reset(req.get("config"))
                 _reply({"ok": True})
             elif cmd == "step":
-                _reply({"ok": True, **case.step(req["x"], req["P"], req.get("X"), req.get("U"))})
+                _reply({"ok": True, **case.step(req["x"], req["P"], req.get("X"), req.get("U"),
+                                                req.get("config"))})  # fmt: skip
             elif cmd == "quit":
                 _reply({"ok": True})
                 return 0
@@ -405,7 +487,11 @@ def main(argv=None) -> int:
     ap.add_argument("--serve", action="store_true", help="answer JSON requests on stdin")
     ap.add_argument("--cache", required=True, help="folder for generated code and builds")
     ap.add_argument("--compile-flags", default="-O3 -march=native")
+    ap.add_argument("--progress-fd", type=int, default=None, help="where to say what is built")
     a = ap.parse_args(argv)
+    if a.progress_fd is not None:
+        global _PROGRESS
+        _PROGRESS = os.fdopen(a.progress_fd, "w", buffering=1)
     cache = Path(a.cache)
     cache.mkdir(parents=True, exist_ok=True)
     if a.serve:

@@ -37,6 +37,23 @@ WHEEL_OLD = "0.2.2.post92"  # the newest that installs on 3.8 - 3.11
 SCRIPT = Path("benchmarks") / "peers" / "acados_case.py"
 # what importing energympc.vehicle.model / energympc.ocp needs besides numpy and the wheel's CasADi
 EXTRA_REQUIREMENTS = ("pyyaml", "scipy", "pandas")
+HPIPM_MODES = ("BALANCE", "SPEED", "SPEED_ABS", "ROBUST")
+
+
+def sweep_configs(nodes: int, quick: bool = False) -> list[dict]:
+    """The acados QP configurations of the sweep, each an SQP-RTI solver of its own: the full
+    cross product of the HPIPM QP solvers (partial condensing with ``qp_solver_cond_N`` = N, 5
+    and 1, full condensing) and the four HPIPM modes, and full-condensing qpOASES (no mode);
+    17 for N = 25. ``quick``: acados's defaults only (partial condensing, N, BALANCE), full
+    condensing HPIPM (BALANCE) and qpOASES."""
+    hpipm = [(f"pc_hpipm_n{n}", {"qp_solver": "PARTIAL_CONDENSING_HPIPM", "qp_solver_cond_N": n})
+             for n in dict.fromkeys((nodes, min(5, nodes), 1))]  # fmt: skip
+    hpipm.append(("fc_hpipm", {"qp_solver": "FULL_CONDENSING_HPIPM"}))
+    modes = HPIPM_MODES[:1] if quick else HPIPM_MODES
+    out = [{"name": f"{base}_{m.lower()}", **qp, "hpipm_mode": m}
+           for base, qp in hpipm for m in modes
+           if not quick or base in (f"pc_hpipm_n{nodes}", "fc_hpipm")]  # fmt: skip
+    return out + [{"name": "fc_qpoases", "qp_solver": "FULL_CONDENSING_QPOASES"}]
 
 
 class PeerUnavailable(RuntimeError):
@@ -162,7 +179,10 @@ def find_script() -> Path:
 class AcadosPeer:
     """The acados worker for one NMPC configuration (context manager)."""
 
-    def __init__(self, cfg, *, python: Path | None = None, compile_flags: str | None = None):
+    def __init__(self, cfg, *, python: Path | None = None, compile_flags: str | None = None,
+                 configs: list[dict] | None = None):  # fmt: skip
+        """``configs``: the QP configurations to build an SQP-RTI solver for
+        (:func:`sweep_configs`; default its quick set)."""
         self.cfg = cfg
         script = find_script()  # before the environment: a missing script is one line, at once
         py = python or ensure_venv()
@@ -174,21 +194,39 @@ class AcadosPeer:
         env = {k: v for k, v in os.environ.items()
                if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}  # fmt: skip
         env.update(PYTHONPATH=self._pkg, PYTHONNOUSERSITE="1")
-        self.log_path = root / f"acados-worker-{os.getpid()}.log"
+        self.log_path = root / f"acados-worker-{os.getpid()}-{id(self):x}.log"
         flags = compile_flags or " ".join(f for f in codegen.DEFAULT_FLAGS
                                           if f not in ("-fPIC", "-shared"))  # fmt: skip
         self._log = open(self.log_path, "w")
         self._failed = False
-        self.proc = subprocess.Popen(
-            [str(py), str(script), "--serve", "--cache", str(root / "acados-build"),
-             "--compile-flags", flags],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True, env=env,
-        )  # fmt: skip
+        # the worker's output goes to the log; a solver it must build is said on this stderr
+        progress = os.dup(sys.stderr.fileno()) if _has_fileno(sys.stderr) else None
         try:
-            self.info = self.request("init", config=_jsonable(dataclasses.asdict(cfg)))
+            self.proc = subprocess.Popen(
+                [str(py), str(script), "--serve", "--cache", str(root / "acados-build"),
+                 "--compile-flags", flags,
+                 *(["--progress-fd", str(progress)] if progress is not None else [])],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True,
+                env=env, pass_fds=() if progress is None else (progress,),
+            )  # fmt: skip
+        finally:
+            if progress is not None:
+                os.close(progress)
+        self.compile_flags = flags
+        configs = sweep_configs(cfg.nodes, quick=True) if configs is None else configs
+        try:
+            self.info = self.request("init", config=_jsonable(dataclasses.asdict(cfg)),
+                                     configs=configs)  # fmt: skip
         except PeerUnavailable:
             self.close()
             raise
+        # the configurations built here, in the order asked (the first is the default)
+        self.configs = {c["name"]: c for c in configs if c["name"] in self.info["configs"]}
+        if not self.configs:
+            self.close()
+            raise PeerBuildError("acados peer: no SQP-RTI configuration could be built: "
+                                 + "; ".join(f"{k}: {v}" for k, v in
+                                             self.info["unavailable"].items()))  # fmt: skip
 
     def request(self, cmd: str, **kw) -> dict:
         try:
@@ -214,13 +252,15 @@ class AcadosPeer:
         """Converged SQP from the guess (X (N+1, 14), U (N, 4))."""
         return self.request("solve", x0=_list(x0), P=_list(P), X=_list(X), U=_list(U))
 
-    def step(self, x, P, X=None, U=None) -> dict:
-        """One RTI step; (X, U) is the guess of a cold step (the first after reset)."""
+    def step(self, x, P, X=None, U=None, config: str | None = None) -> dict:
+        """One RTI step of configuration ``config`` (default: the first); (X, U) is the guess
+        of a cold step (the first after reset)."""
         kw = {} if X is None else {"X": _list(X), "U": _list(U)}
-        return self.request("step", x=_list(x), P=_list(P), **kw)
+        return self.request("step", x=_list(x), P=_list(P), config=config, **kw)
 
-    def reset(self) -> None:
-        self.request("reset")
+    def reset(self, config: str | None = None) -> None:
+        """Reset one configuration's RTI solver (default: all)."""
+        self.request("reset", config=config)
 
     def close(self) -> None:
         proc = getattr(self, "proc", None)
@@ -245,6 +285,14 @@ class AcadosPeer:
         self.close()
 
 
+def _has_fileno(stream) -> bool:
+    try:
+        stream.fileno()
+    except (AttributeError, OSError, ValueError):  # pytest's capture, a StringIO
+        return False
+    return True
+
+
 def _list(a):
     return np.asarray(a, dtype=float).tolist()
 
@@ -260,13 +308,18 @@ class AcadosController:
 
     mode = "rti"
 
-    def __init__(self, peer: AcadosPeer, cfg, params):
+    def __init__(self, peer: AcadosPeer, cfg, params, config: str | None = None):
+        """``config``: one of ``peer.configs`` (default: the first)."""
         from ..ocp import MultipleShootingOCP
 
         self.peer, self.cfg = peer, cfg
+        self.config = config or next(iter(peer.configs))
+        if self.config not in peer.configs:
+            raise PeerBuildError(f"acados peer: configuration {self.config!r} was not built "
+                                 f"(built: {', '.join(peer.configs)})")  # fmt: skip
         self.ocp = MultipleShootingOCP(cfg)
         self.pv = M.param_vector(params)
-        self.name = self.solver_name = "acados[sqp-rti/partial-condensing-hpipm]"
+        self.name = self.solver_name = f"acados[sqp-rti/{self.config}]"
         self._cold = True
 
     def parameters(self, t: float, reference) -> np.ndarray:
@@ -279,13 +332,13 @@ class AcadosController:
         return self.ocp.unpack(self.ocp.initial_guess(x, u))
 
     def reset(self, x0=None, t0: float = 0.0) -> None:
-        self.peer.reset()
+        self.peer.reset(self.config)
         self._cold = True
 
     def step(self, t, x, reference):
         x = np.asarray(x, float)
         X, U = self.hover_guess(x) if self._cold else (None, None)
-        r = self.peer.step(x, self.parameters(t, reference), X, U)
+        r = self.peer.step(x, self.parameters(t, reference), X, U, self.config)
         self._cold = False
         u = np.asarray(r["u"], float)
         ok = r["status"] == 0 and bool(np.all(np.isfinite(u)))

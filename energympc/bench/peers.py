@@ -11,12 +11,16 @@ acados's (:mod:`.acados`: the peer's environment, worker and controller), on the
    (:func:`energympc.control.nmpc.closed_loop_cost`); and both converged SQPs at every tenth state
    of energympc's loop, started from the same guess (the plan its RTI flew there): first controls
    compared (``converged_along_loop``);
-3. the recorded state sequence replayed to both RTI controllers, interleaved step by step (the
-   one that goes first alternates), ``passes`` times: wall time per step as called from Python
-   (energympc: ``NMPCController.step``; acados: setting x_0, ``solve()``, reading u_0, timed in
-   its worker), the thread CPU time of the same (what is left without the preemption of a
-   shared machine) and the C-only part (energympc: prep_ms + feedback_ms; acados: its
-   ``time_tot``). The cold first step of each pass is left out of the statistics.
+3. acados's QP configurations swept (:mod:`.peer_sweep`): each flies the closed loop and is
+   timed round robin with energympc's RTI on the recorded states; the fastest one whose
+   closed-loop cost is within 1 % of energympc's is chosen (``acados.fastest``);
+4. the recorded state sequence replayed to energympc's RTI and that fastest configuration,
+   interleaved step by step (the one that goes first alternates), ``passes`` times: wall time
+   per step as called from Python (energympc: ``NMPCController.step``; acados: setting x_0,
+   ``solve()``, reading u_0, timed in its worker), the thread CPU time of the same (what is left
+   without the preemption of a shared machine) and the C-only part (energympc: prep_ms +
+   feedback_ms; acados: its ``time_tot``). The cold first step of each pass is left out of the
+   statistics. ``ratio_vs_fastest`` (= ``ratio``) is energympc's median over acados's here.
 
 Warm starts differ as each solver is normally used: acados starts from its previous iterate
 (unshifted) and sets the stage parameters only when they changed (never on a set point), while
@@ -34,7 +38,10 @@ import time
 
 import numpy as np
 
-from .acados import AcadosController, AcadosPeer, PeerBuildError
+from .acados import AcadosController, AcadosPeer, PeerBuildError, sweep_configs
+from .peer_sweep import format_sweep, sweep_closed_loops, sweep_figures, sweep_replay
+
+TARGET_RATIO = 0.2  # issue 18, must-show 5: <= 0.2x acados's fastest configuration
 
 
 class _Recording:
@@ -89,28 +96,38 @@ def _stats(ms) -> tuple[float, float]:
 
 def run_peer_bench(cfg, params, x0, reference, duration_s: float = 3.0, passes: int = 5,
                    peer: AcadosPeer | None = None, case: str = "",
-                   converged_stride: int = 10) -> dict:  # fmt: skip
+                   converged_stride: int = 10, quick: bool = False,
+                   sweep_passes: int = 2) -> dict:  # fmt: skip
     """Side-by-side benchmark of energympc's embedded RTI and acados's (module docstring):
-    1. :func:`_first_ocp`, 2. :func:`_closed_loops`, 3. :func:`_replay`; ``peer``: a running
-    acados worker (default: one started here and closed at the end)."""
+    1. :func:`_first_ocp`, 2. :func:`_closed_loops`, 3. the sweep (:mod:`.peer_sweep`,
+    ``sweep_passes`` round-robin passes), 4. :func:`_replay` against the fastest; ``peer``: a
+    running acados worker whose configurations are swept (default: one started here with
+    :func:`.acados.sweep_configs` (``quick``: its quick set) and closed at the end)."""
     load_before = os.getloadavg()
     own = peer is None
     t_start = time.perf_counter()
-    peer = peer or AcadosPeer(cfg)
+    peer = peer or AcadosPeer(cfg, configs=sweep_configs(cfg.nodes, quick=quick))
     try:
         aco = AcadosController(peer, cfg, params)
         first = _first_ocp(cfg, params, x0, reference, peer, aco)
         loops = _closed_loops(cfg, params, x0, reference, duration_s, peer, aco, first["emb"],
                               converged_stride)  # fmt: skip
-        replay = _replay(loops["rti"], peer, aco, loops["rec"].states, reference, cfg, passes)
+        sweep = _sweep(cfg, params, x0, reference, duration_s, peer, aco, loops, sweep_passes)
+        loops["sim_a"] = sweep["sims"][sweep["acados"]["fastest"]]
+        replay = _replay(loops["rti"], peer, aco, loops["rec"].states, reference, cfg, passes,
+                         sweep["acados"]["fastest"])  # fmt: skip
     finally:
         if own:
             peer.close()
+    timing = _timing_figures(replay)
     return {
         "case": f"{case + ', ' if case else ''}H={cfg.horizon_s:g} s, N={cfg.nodes}, "
                 f"RK4x{cfg.rk4_substeps}, closed loop {duration_s:g} s",
         "rti_steps_timed": len(replay["e_ms"]), "passes": passes,
-        **_timing_figures(replay),
+        **timing,
+        "ratio_vs_fastest": timing["ratio"],
+        "acados": {**sweep["acados"], "sweep": _sweep_design(peer, quick, sweep_passes)},
+        "energympc_compile_flags": " ".join(_energympc_flags()),
         **_agreement_figures(first, loops["along"]),
         **_loop_figures(loops, reference, cfg),
         **_provenance(peer),
@@ -120,16 +137,17 @@ def run_peer_bench(cfg, params, x0, reference, duration_s: float = 3.0, passes: 
     }  # fmt: skip
 
 
-def run_peer_case(duration_s: float = 3.0) -> dict:
+def run_peer_case(duration_s: float = 3.0, quick: bool = False) -> dict:
     """:func:`run_peer_bench` on the report's benchmark case (:mod:`.case`) with the shipped
-    parameters and NMPC configuration, closed loops of ``duration_s`` [s]."""
+    parameters and NMPC configuration, closed loops of ``duration_s`` [s]; ``quick``: the quick
+    set of acados configurations (:func:`.acados.sweep_configs`)."""
     from ..control.nmpc import NMPCConfig
     from ..vehicle.parameters import load_params
     from .case import benchmark_case
 
     x0, ref = benchmark_case()
     return run_peer_bench(NMPCConfig.from_constraints(), load_params(), x0, ref, duration_s,
-                          case="pitch -30 deg recovery, 50 Hz")  # fmt: skip
+                          case="pitch -30 deg recovery, 50 Hz", quick=quick)  # fmt: skip
 
 
 def _first_ocp(cfg, params, x0, reference, peer, aco) -> dict:
@@ -162,19 +180,51 @@ def _closed_loops(cfg, params, x0, reference, duration_s, peer, aco, emb, stride
     rti = NMPCController(cfg, solver="embedded", mode="rti", params=params)
     rec = _Recording(rti)
     sim_e = simulate(rec, reference, duration_s, params, x0=x0)
-    sim_a = simulate(aco, reference, duration_s, params, x0=x0)
     along = _converged_along_loop(emb, peer, aco, rec, reference, cfg, stride)
-    return {"rti": rti, "rec": rec, "sim_e": sim_e, "sim_a": sim_a, "along": along}
+    return {"rti": rti, "rec": rec, "sim_e": sim_e, "along": along}
 
 
-def _replay(rti, peer, aco, states, reference, cfg, passes: int) -> dict:
-    """3. The recorded state sequence replayed to both RTI controllers, interleaved step by step
-    (the one that goes first alternates), ``passes`` times; per timed step: wall, C-only and
-    thread CPU times [ms] of both, who went first, and the controls' largest difference."""
+def _sweep(cfg, params, x0, reference, duration_s, peer, aco, loops, passes) -> dict:
+    """3. Every acados configuration's closed loop and round-robin timing; the fastest within
+    1 % of energympc's closed-loop cost (:mod:`.peer_sweep`)."""
+    from ..simulation.cost import closed_loop_cost
+
+    sims = sweep_closed_loops(cfg, params, x0, reference, duration_s, peer)
+    rep = sweep_replay(loops["rti"], peer, aco, loops["rec"].states, reference, cfg, passes)
+    cost_e = closed_loop_cost(loops["sim_e"].df, reference, cfg)
+    return {"sims": sims, "acados": sweep_figures(peer, rep, sims, cost_e, reference, cfg)}
+
+
+def _sweep_design(peer, quick: bool, passes: int) -> dict:
+    """What was swept, and what a quick run left out."""
+    full = [c["name"] for c in sweep_configs(peer.cfg.nodes)]
+    swept = list(peer.configs) + list(peer.info.get("unavailable", {}))
+    return {"quick": quick, "configs_swept": swept,
+            "not_swept": [n for n in full if n not in swept],
+            "design": "cross product of the HPIPM QP solvers (partial condensing, "
+                      "qp_solver_cond_N = N, 5, 1; full condensing) and hpipm_mode (BALANCE, "
+                      "SPEED, SPEED_ABS, ROBUST), plus full-condensing qpOASES; each its own "
+                      "generated SQP-RTI solver; closed loop each, then round-robin timing "
+                      f"with energympc's RTI ({passes} pass(es)), then energympc head to head "
+                      "with the fastest within 1 %",
+            "round_robin_passes": passes}  # fmt: skip
+
+
+def _energympc_flags() -> tuple[str, ...]:
+    from ..solvers.library import LIBRARY_FLAGS
+
+    return LIBRARY_FLAGS
+
+
+def _replay(rti, peer, aco, states, reference, cfg, passes: int, config=None) -> dict:
+    """4. The recorded state sequence replayed to energympc's RTI and acados's configuration
+    ``config``, interleaved step by step (the one that goes first alternates), ``passes``
+    times; per timed step: wall, C-only and thread CPU times [ms] of both, who went first, and
+    the controls' largest difference."""
     rep = {k: [] for k in ("e_ms", "e_c", "e_cpu", "a_ms", "a_c", "a_cpu", "du", "e_first")}
     for p in range(passes):
         rti.reset(None)
-        aco.reset()
+        peer.reset(config)
         for i, (t, x) in enumerate(states):
             P = aco.parameters(t, reference)  # outside acados's timed part
             X, U = aco.hover_guess(x) if i == 0 else (None, None)
@@ -185,7 +235,7 @@ def _replay(rti, peer, aco, states, reference, cfg, passes: int) -> dict:
                     u, info = rti.step(t, x, reference)
                     res["e"] = ((time.perf_counter() - t0) * 1e3, info, u)
                 else:
-                    res["a"] = peer.step(x, P, X, U)
+                    res["a"] = peer.step(x, P, X, U, config)
             if i == 0:  # the cold first step converges in both: not an RTI step
                 continue
             wall, info, u = res["e"]
@@ -227,7 +277,7 @@ def _timing_figures(rep: dict) -> dict:
         "energympc_rti_ms_median": em, "energympc_rti_ms_p99": ep,
         "acados_rti_ms_median": am, "acados_rti_ms_p99": ap,
         "ratio": em / am,
-        "target_ratio": 0.35,
+        "target_ratio": TARGET_RATIO,
         "energympc_rti_c_ms_median": ecm, "energympc_rti_c_ms_p99": ecp,
         "acados_rti_c_ms_median": acm, "acados_rti_c_ms_p99": acp,
         "ratio_c": ecm / acm,
@@ -320,14 +370,19 @@ def format_peer_table(r: dict) -> str:
         ("final position error [m]", "energympc_final_position_error_m",
          "acados_final_position_error_m"),
     ]  # fmt: skip
+    ac, sw = r["acados"], r["acados"]["sweep"]
     out = [f"energympc bench --peers: {r['case']}", "",
-           f"{'':<42}{'energympc':>12}{'acados':>12}"]  # fmt: skip
+           format_sweep(ac, r["energympc_closed_loop_cost"]),
+           f"swept {len(sw['configs_swept'])} configuration(s)"
+           + (f" (--quick; not swept: {', '.join(sw['not_swept'])})" if sw["not_swept"] else ""),
+           "", f"head to head with the fastest, {ac['fastest']} ({r['passes']} interleaved "
+           "passes):", f"{'':<42}{'energympc':>12}{'acados':>12}"]  # fmt: skip
     out += [f"{label:<42}{r[a]:>12.4f}{r[b]:>12.4f}" for label, a, b in rows]
     out += [
         "",
-        f"ratio energympc / acados (RTI median, wall): {r['ratio']:.3f} (target <= "
-        f"{r['target_ratio']}); thread CPU time: {r['ratio_cpu']:.3f}; C part only: "
-        f"{r['ratio_c']:.3f}",
+        f"ratio energympc / acados's fastest (RTI median, wall): {r['ratio_vs_fastest']:.3f} "
+        f"(target <= {r['target_ratio']}); thread CPU time: {r['ratio_cpu']:.3f}; C part only: "
+        f"{r['ratio_c']:.3f}; energympc built with {r['energympc_compile_flags']}",
         f"converged first control, both started from energympc's RTI plan at "
         f"{r['converged_along_loop']['states']} states of the closed loop: max |du0| = "
         f"{r['converged_along_loop']['u0_max_abs_diff_max']:.1e} (must be <= 1e-4), median "

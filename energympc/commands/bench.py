@@ -33,8 +33,10 @@ def add_arguments(p):
                    help="closed-loop rounds of the state-count comparison (default 2; "
                         "--quick: 1)")  # fmt: skip
     p.add_argument("--peers", action="store_true",
-                   help="only the side-by-side run against acados (SQP-RTI + HPIPM) on the "
-                        "identical OCP (acados: a venv of its own, made on first use)")  # fmt: skip
+                   help="only the side-by-side run against acados SQP-RTI on the identical OCP: "
+                        "17 QP configurations swept (--quick: 3), then head to head with the "
+                        "fastest within 1 %% of energympc's closed-loop cost (acados: a venv of "
+                        "its own, made on first use; builds cached)")  # fmt: skip
 
 
 def format_table(r: dict) -> str:
@@ -118,7 +120,7 @@ def run_peers(args) -> int:
     from ..bench.peers import format_peer_table, run_peer_case
 
     try:
-        r = run_peer_case(args.duration or (0.5 if args.quick else 3.0))
+        r = run_peer_case(args.duration or (0.5 if args.quick else 3.0), quick=args.quick)
     except PeerUnavailable as e:
         print(f"energympc bench --peers: {e}", file=sys.stderr)
         return 2
