@@ -32,6 +32,7 @@
 #define OFF_CPL (OFF_ROWS + 2 * (NN + 1) * QR)
 #define OFF_INP (OFF_CPL + 2 * QC)
 #define PDAS_SWEEPS 8
+#define RETRY_INPUTS 100 /* pass(): infeasible for this input active set only */
 
 typedef struct {
   double P[NN + 1][NX * NX], M[NN][NU * NU], Nx[NN][NU * NX], K[NN][NU * NX], L[NN][NU * NU];
@@ -404,6 +405,7 @@ static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, 
     m->st[j] = lam[j] == 0 ? 0 : (m->l2[j] == 0 && lam[j] >= m->l1[j] ? 2
                                   : (m->l2[j] > 0 && lam[j] > m->l1[j] ? 3 : 1));
   }
+  double g_full = -1; /* the free gradient before a full (unblocked) Newton step, else -1 */
   for (int it = 0; it < o->max_dual_iter; ++it) {
     ++*iters;
     primal(m, lam);
@@ -417,6 +419,11 @@ static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, 
       double gr = dual_grad(m, F[a], lam), tol = o->tol * (1 + fabs(m->beta[F[a]]));
       if (fabs(gr) / tol > gmax) gmax = fabs(gr) / tol;
     }
+    /* a full Newton step on a quadratic leaves no gradient on a consistent free set; one that
+     * keeps its gradient moved along a null direction of G: hard rows that contradict
+     * (the dual is unbounded below), the primal is infeasible */
+    if (g_full > 0 && gmax > 1 && gmax > 0.999 * g_full) return EMSR_INFEASIBLE;
+    g_full = -1;
     if (nf && gmax > 1) { /* Newton step on the free multipliers, then the ratio test */
       double dmax = 0;
       for (int a = 0; a < nf; ++a)
@@ -449,6 +456,7 @@ static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, 
         if (lim < alpha) alpha = lim < 0 ? 0 : lim, block = j, to = nt;
       }
       for (int a = 0; a < nf; ++a) lam[F[a]] += alpha * m->dl[a];
+      if (block < 0) g_full = gmax;
       if (block >= 0) { /* it stops at 0 (to 0) or at l1 (the cap, or either side of the kink) */
         m->st[block] = to;
         lam[block] = to == 0 ? 0.0 : m->l1[block];
@@ -554,6 +562,9 @@ static int pass(RMem *m, emsr_sol *s, const emsr_opts *o, int *dual) {
   m->nslot = 0;
   for (int j = 0; j < NC; ++j) m->slot[j] = -1;
   int ds = solve_dual(m, s->act, s->lam, o, dual);
+  if (ds == EMSR_INFEASIBLE) /* rows out of reach with inputs held at bounds: not a verdict */
+    for (int i = 0; i < NN * NU; ++i)
+      if (s->act[i]) return RETRY_INPUTS;
   if (ds) return ds;
   /* the final pass with the multipliers in the gradient: the input multipliers */
   memcpy(m->gq, d->g, sizeof(m->gq));
@@ -642,11 +653,21 @@ int emsr_solve(void *mem, const emsr_data *d, const emsr_opts *o, emsr_sol *s, d
     }
   m->hscale = m->hscale + o->reg > 1e-300 ? m->hscale + o->reg : 1.0;
   int sweeps = o->max_iter < PDAS_SWEEPS ? o->max_iter : PDAS_SWEEPS;
+  int force = 0; /* the rows were out of reach of the PDAS's input active set */
   for (outer = 1; outer <= sweeps + (o->max_iter > sweeps); ++outer) {
-    int dual_inputs = outer > sweeps; /* the PDAS did not settle: the inputs go to the dual */
+    /* the PDAS did not settle (or fixed inputs made the rows unreachable): the inputs go to
+     * the dual, where infeasibility is a verdict on the QP itself */
+    int dual_inputs = outer > sweeps || force;
     if (dual_inputs) input_rows(m, s);
     ++nfact;
     int ps = pass(m, s, o, &dual);
+    if (ps == RETRY_INPUTS) {
+      if (outer < o->max_iter) {
+        force = 1;
+        continue;
+      }
+      ps = EMSR_MAX_ITER;
+    }
     if (ps) {
       status = ps;
       break;
