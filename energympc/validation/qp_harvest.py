@@ -20,7 +20,7 @@ import numpy as np
 from ..solvers.riccati_qp import OK, QP, solver_for
 from ..vehicle import model as M
 
-QR, QC = 3, 1  # energympc_riccati.h's defaults: voltage, current, reserve; energy
+QR = 3  # energympc_riccati.h's EMS_QR: voltage, current, reserve (one coupling row: energy)
 
 
 @dataclass
