@@ -99,7 +99,7 @@ def test_voltage_limit_keeps_an_aged_pack_above_its_cutoff_and_still_reaches_the
 
 def _run_cli(tmp_path, *extra):
     argv = ["run", "--manoeuvre", "relocate_2m", "--initial-soc", "25", "--w-energy", "0",
-            "--params", str(EOL_FILE), "--json", "--no-report", "--clock", "cpu",
+            "--params", str(EOL_FILE), "--json", "--no-report",
             "--out", str(tmp_path / "run"), *extra]  # fmt: skip
     code = "import sys; from energympc.cli import main; sys.exit(main(sys.argv[1:]))"
     # a fresh process per flight: the supervisor's voltage trigger sits within mV of the plan

@@ -68,10 +68,12 @@ def test_unsupervised_nmpc_is_delay_compensated_unless_told_otherwise():
 
 
 def test_a_first_ocp_that_fails_is_an_input_error_naming_the_setting():
-    with pytest.raises(InputError, match=r"first OCP .* failed with energy_eps=0.001"):
-        hover = get_manoeuvre("hover")  # a horizon cap of 1 mA: nothing stays airborne on it
+    # the ground 5 m above a vehicle hovering at 1 m: the hard row of node 1 is out of reach
+    # (a horizon energy cap of 1 mWh once served here; the QP now meets it with its soft row)
+    with pytest.raises(InputError, match=r"first OCP .* failed with z_max_m=-6"):
+        hover = get_manoeuvre("hover")
         build_supervised_nmpc(P, C, hover.reference(), hover.x0(P),
-                              nmpc_options={"energy_eps": 1e-3})  # fmt: skip
+                              nmpc_options={"z_max_m": -6.0})  # fmt: skip
 
 
 def test_registry_refuses_unknown_options_and_passes_only_what_a_factory_takes(monkeypatch):

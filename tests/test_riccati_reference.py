@@ -110,16 +110,12 @@ def _active(qp, res, kind, r, side) -> bool:
     return any(res.lam[sv.row_index(1, k, r, side)] > 0 for k in range(N))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 18, open: 24 of 378 harvested QPs disagree with "
-    "Clarabel (soft battery rows violated at the tolerance without a reported "
-    "slack, objective 1-5e-7 off; flat ground directions; one AlmostSolved)",
-)
 def test_harvested_qps_agree_with_clarabel(harvested):
     snaps, rows = harvested
     assert len(rows) >= 300
     assert _disagreements(rows) == []
+    # the KKT certificate decides only where Clarabel's point is the less accurate one
+    assert sum(c.certified for _, _, _, c in rows) <= 0.05 * len(rows)
     labels = [lab for lab, _, _, _ in rows]
     for man, soc, _, _ in FLIGHTS:
         assert any(lab.startswith(f"{man}/soc{soc}") for lab in labels)

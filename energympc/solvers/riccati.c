@@ -43,6 +43,7 @@ typedef struct {
   int slot[NC], owner[NA], nslot;
   double beta[NC], l1[NC], l2[NC], v[NC]; /* per candidate side: a' z <= beta */
   int present[NC], st[NC]; /* st: 0 at zero, 1 free, 2 at the L1 cap, 3 free above the kink */
+  int entered[NC];          /* entries of each side in this dual solve (anti-cycling) */
   double G[NA * NA], Lg[NA * NA], rhs[NA], dl[NA];
   double lamd[NN][NX];
   double reg, hscale;
@@ -387,6 +388,23 @@ static void primal(RMem *m, const double *lam) {
                             : 0.0;
 }
 
+/* a side's tolerance on its value: relative to |beta|, and for a soft side divided by its L1
+ * weight, so that what it may be violated by costs no more than tol in the objective */
+static double row_tol(const RMem *m, int j, const emsr_opts *o) {
+  /* a side that entered 3 times in this solve is cycling at the rounding level of its value:
+   * it keeps the plain tolerance */
+  double w = m->l1[j] < INFINITY && m->l1[j] > 1 && m->entered[j] < 3 ? m->l1[j] : 1.0;
+  return o->tol * (1 + fabs(m->beta[j])) / w;
+}
+
+/* whether the free inputs move row j (its slot's sensitivity): G_jj above 1e-11 of the row's
+ * own scale |a|^2 / |H| */
+static int movable(const RMem *m, int j) {
+  const int s = m->slot[j];
+  double gjj = -row_dot(m, j, (const double(*)[NX])m->Zx[s], (const double(*)[NU])m->Zu[s]);
+  return gjj > 1e-11 * row_norm2(m, j) / m->hscale;
+}
+
 static double dual_grad(const RMem *m, int j, const double *lam) {
   double gr = m->beta[j] - m->v[j];
   if (m->l2[j] > 0 && lam[j] > m->l1[j]) gr += (lam[j] - m->l1[j]) / m->l2[j];
@@ -402,10 +420,13 @@ static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, 
     if (lam[j] < 0 || !isfinite(lam[j])) lam[j] = 0;
     if (m->l2[j] == 0 && lam[j] > m->l1[j]) lam[j] = m->l1[j];
     if (lam[j] > 0 && !ensure_slot(m, act, j)) lam[j] = 0;
+    if (lam[j] > 0 && !movable(m, j)) lam[j] = 0; /* a warm start the fixed inputs cannot use */
     m->st[j] = lam[j] == 0 ? 0 : (m->l2[j] == 0 && lam[j] >= m->l1[j] ? 2
                                   : (m->l2[j] > 0 && lam[j] > m->l1[j] ? 3 : 1));
   }
+  memset(m->entered, 0, sizeof(m->entered));
   double g_full = -1; /* the free gradient before a full (unblocked) Newton step, else -1 */
+  int refine = 0;     /* Newton steps below the tolerance: the ridge's residual, polished */
   for (int it = 0; it < o->max_dual_iter; ++it) {
     ++*iters;
     primal(m, lam);
@@ -414,17 +435,25 @@ static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, 
       int j = m->owner[s];
       if (m->st[j] == 1 || m->st[j] == 3) F[nf++] = j;
     }
-    double gmax = 0;
+    double gmax = 0, gabs = 0;
     for (int a = 0; a < nf; ++a) {
-      double gr = dual_grad(m, F[a], lam), tol = o->tol * (1 + fabs(m->beta[F[a]]));
-      if (fabs(gr) / tol > gmax) gmax = fabs(gr) / tol;
+      double gr = fabs(dual_grad(m, F[a], lam)), sc = 1 + fabs(m->beta[F[a]]);
+      double t = o->tol * sc; /* (stationarity: plain; the polish below goes further) */
+      gmax = gr / t > gmax ? gr / t : gmax;
+      gabs = gr / sc > gabs ? gr / sc : gabs;
     }
     /* a full Newton step on a quadratic leaves no gradient on a consistent free set; one that
      * keeps its gradient moved along a null direction of G: hard rows that contradict
      * (the dual is unbounded below), the primal is infeasible */
-    if (g_full > 0 && gmax > 1 && gmax > 0.999 * g_full) return EMSR_INFEASIBLE;
+    /* (above the rounding level of the rows: 1e-7 of their scale; a smaller contradiction is
+     * not told from noise and runs into the iteration cap instead) */
+    if (g_full > 0 && gmax > 1 && gmax > 0.999 * g_full && gabs > 1e-7) return EMSR_INFEASIBLE;
     g_full = -1;
-    if (nf && gmax > 1) { /* Newton step on the free multipliers, then the ratio test */
+    /* at the tolerance the free rows hold to tol (1 + |beta|); two more steps take the ridge's
+     * residual down to the rounding level (a soft row held at 1e-9 costs l1 1e-9 otherwise) */
+    int polish = gmax <= 1 && gmax > 1e-7 && refine < 4;
+    if (nf && (gmax > 1 || polish)) { /* Newton step on the free multipliers, then ratio test */
+      refine += polish;
       double dmax = 0;
       for (int a = 0; a < nf; ++a)
         for (int b = 0; b <= a; ++b) {
@@ -439,8 +468,15 @@ static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, 
       }
       /* dependent rows make G singular; a relative ridge keeps the step defined (the primal
        * solution is unique, only the split of the multipliers is not) */
-      for (int a = 0; a < nf; ++a) m->G[a + a * NA] += 1e-13 * dmax + 1e-300;
-      if (chol(m->Lg, m->G, nf, NA)) return EMSR_FACTORIZATION;
+      /* (each row's own scale, as flat directions make G's diagonal span many decades; a floor
+       * of G's largest, raised while rounding leaves dependent rows' G indefinite) */
+      for (int a = 0; a < nf; ++a) m->G[a + a * NA] += 1e-13 * m->G[a + a * NA];
+      int bad = 1;
+      for (double fl = 1e-16; bad && fl < 1e-9; fl *= 1e3) {
+        for (int a = 0; a < nf; ++a) m->G[a + a * NA] += fl * dmax;
+        bad = chol(m->Lg, m->G, nf, NA);
+      }
+      if (bad) return EMSR_FACTORIZATION;
       for (int a = 0; a < nf; ++a) m->dl[a] = -dual_grad(m, F[a], lam);
       chol_solve(m->Lg, m->dl, nf, NA);
       double alpha = 1.0;
@@ -456,7 +492,7 @@ static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, 
         if (lim < alpha) alpha = lim < 0 ? 0 : lim, block = j, to = nt;
       }
       for (int a = 0; a < nf; ++a) lam[F[a]] += alpha * m->dl[a];
-      if (block < 0) g_full = gmax;
+      if (block < 0 && !polish) g_full = gmax;
       if (block >= 0) { /* it stops at 0 (to 0) or at l1 (the cap, or either side of the kink) */
         m->st[block] = to;
         lam[block] = to == 0 ? 0.0 : m->l1[block];
@@ -470,18 +506,18 @@ static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, 
     double worst = 1;
     for (int j = 0; j < NC; ++j) {
       if (!m->present[j] || m->st[j] == 1 || m->st[j] == 3) continue;
-      double gr = dual_grad(m, j, lam), tol = o->tol * (1 + fabs(m->beta[j]));
+      double gr = dual_grad(m, j, lam);
+      double tol = m->st[j] == 0 ? row_tol(m, j, o) : o->tol * (1 + fabs(m->beta[j]));
       double score = (m->st[j] == 0 ? -gr : gr) / tol;
       if (score > worst) worst = score, enter = j;
     }
     if (enter < 0) return EMSR_OK;
     if (!ensure_slot(m, act, enter)) return EMSR_MAX_ITER;
+    ++m->entered[enter];
     {
-      const int s = m->slot[enter];
-      double gjj = -row_dot(m, enter, (const double(*)[NX])m->Zx[s], (const double(*)[NU])m->Zu[s]);
       /* a row the free inputs cannot move: a soft one goes to its cap, a hard one is
        * infeasible (threshold relative to |a|^2 / |H|, the row's own scale) */
-      if (!(gjj > 1e-11 * row_norm2(m, enter) / m->hscale)) {
+      if (!movable(m, enter)) {
         if (m->st[enter] == 0 && !(m->l1[enter] < INFINITY)) return EMSR_INFEASIBLE;
         if (m->st[enter] == 0 && m->l2[enter] == 0) {
           m->st[enter] = 2, lam[enter] = m->l1[enter];
@@ -707,7 +743,10 @@ int emsr_solve(void *mem, const emsr_data *d, const emsr_opts *o, emsr_sol *s, d
   int nact = 0;
   for (int j = 0; j < NC; ++j) {
     double sl = 0;
-    if (m->present[j] && m->l1[j] < INFINITY && s->lam[j] >= m->l1[j]) {
+    /* a soft side's slack: what it is charged. Held as an equality (st 1: 0 < lam < l1 below
+     * the kink) it has none, its value is beta to rounding; at its cap or above the kink the
+     * excess; at zero the (sub-tolerance) violation left */
+    if (m->present[j] && m->l1[j] < INFINITY && m->st[j] != 1) {
       /* row values of the final pass (the same z to rounding as the dual's) */
       double v = row_dot(m, j, (const double(*)[NX])m->dx, (const double(*)[NU])m->du);
       sl = v - m->beta[j] > 0 ? v - m->beta[j] : 0.0;

@@ -133,14 +133,14 @@ class Reference:
     iterations: int
 
 
-def reference(qp: QP, solver: Solver) -> Reference:
-    """Clarabel on the QP in (w, s), tolerances 1e-12 (see the module's docstring)."""
-    import clarabel
-
+def _conic(qp: QP, solver: Solver, reg: float):
+    """The QP in (w, s) as min 1/2 x'Px + q'x, A x = b (first neq rows), A x <= b (the rest):
+    riccati.c's QP with explicit slacks s >= 0 of the soft sides."""
     ss = sides(qp, solver)
     soft = [j for j, s in enumerate(ss) if np.isfinite(s.l1)]
     nv, ns = qp.nw, len(soft)
     Hw, gw = hessian(qp)
+    Hw = Hw + reg * np.eye(nv)
     P = np.zeros((nv + ns, nv + ns))
     P[:nv, :nv] = Hw
     q = np.concatenate([gw, np.zeros(ns)])
@@ -154,8 +154,51 @@ def reference(qp: QP, solver: Solver) -> Reference:
         G[len(ss) + c, nv + c] = -1.0
         P[nv + c, nv + c] = ss[j].l2
         q[nv + c] = ss[j].l1
-    Acl = sp.csc_matrix(np.vstack([np.hstack([E, np.zeros((len(e), ns))]), G]))
-    bcl = np.concatenate([e, h])
+    A = np.vstack([np.hstack([E, np.zeros((len(e), ns))]), G])
+    return ss, soft, P, q, A, np.concatenate([e, h]), len(e)
+
+
+def certified(qp: QP, solver: Solver, w: np.ndarray, reg: float = 1e-12) -> bool:
+    """Whether ``w`` (with its optimal slacks) is a KKT point of the QP, checked on its own:
+    feasible to 1e-10 and multipliers (equalities free, the sides it meets >= 0) that make
+    the Lagrangian's gradient vanish to 1e-9 of the data's scale (bounded least squares). A
+    convex QP's KKT point is its optimum: the certificate where an IPM's point is the less
+    accurate one (directions as flat as the Levenberg term)."""
+    from scipy.optimize import lsq_linear
+
+    ss, soft, P, q, A, b, neq = _conic(qp, solver, reg)
+    s = [max(float(ss[j].a @ w - ss[j].beta), 0.0) for j in soft]
+    x = np.concatenate([w, s])
+    scale = max(1.0, np.max(np.abs(x)))
+    r = A @ x - b
+    if (
+        np.max(np.abs(r[:neq]), initial=0.0) > 1e-10 * scale
+        or np.max(r[neq:], initial=0.0) > 1e-10 * scale
+    ):
+        return False
+    act = neq + np.flatnonzero(r[neq:] > -1e-9 * scale)
+    M = A[np.concatenate([np.arange(neq), act])].T
+    grad = P @ x + q
+    if M.shape[1] == 0:  # nothing to balance the gradient with
+        return bool(np.max(np.abs(grad)) <= 1e-9 * max(1.0, np.max(np.abs(q))))
+    lo = np.concatenate([np.full(neq, -np.inf), np.zeros(act.size)])
+    sol = lsq_linear(M, -grad, bounds=(lo, np.full(lo.size, np.inf)), tol=1e-14, lsmr_tol="auto",
+                     max_iter=5000)  # fmt: skip
+    res = np.max(np.abs(M @ sol.x + grad), initial=0.0)
+    return bool(res <= 1e-9 * max(1.0, np.max(np.abs(q)), np.max(np.abs(P @ x))))
+
+
+def reference(qp: QP, solver: Solver, reg: float = 1e-12) -> Reference:
+    """Clarabel on the QP in (w, s), tolerances 1e-12 (see the module's docstring). ``reg``:
+    the Levenberg term riccati.c adds to every stage's diagonal (its ``opts.reg``; the same
+    QP, so that directions as flat as the term itself compare)."""
+    import clarabel
+
+    ss, soft, P, q, A, b, neq = _conic(qp, solver, reg)
+    nv = qp.nw
+    Acl, bcl = sp.csc_matrix(A), b
+    e = b[:neq]
+    h = b[neq:]
     st = clarabel.DefaultSettings()
     st.verbose = False
     st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-12
@@ -168,9 +211,12 @@ def reference(qp: QP, solver: Solver) -> Reference:
     name = str(r.status)
     if "Infeasible" in name and "Almost" not in name:
         return Reference("infeasible", None, {}, np.nan, r.iterations)
-    if name != "Solved":
+    if name not in ("Solved", "AlmostSolved"):
         return Reference(name, None, {}, np.nan, r.iterations)
-    x = _polish(sp.csc_matrix(P), q, Acl, bcl, len(e), np.asarray(r.x), np.asarray(r.z))
+    x0 = np.asarray(r.x)
+    x = _polish(sp.csc_matrix(P), q, Acl, bcl, len(e), x0, np.asarray(r.z))
+    if name == "AlmostSolved" and x is x0:  # only a point the active-set KKT confirms
+        return Reference(name, None, {}, np.nan, r.iterations)
     w = x[:nv]
     # the optimal slack given w is max(0, a'w - beta); the IPM's own s of a side with l1 = 0
     # sits at ~sqrt(tol) where the cost is flat (1/2 l2 s^2), so it is not used
@@ -187,7 +233,12 @@ def _polish(P, q, A, b, neq, x, z) -> np.ndarray:
 
     A = sp.csr_matrix(A)
     G, h = A[neq:], b[neq:]
-    act = np.flatnonzero(z[neq:] > 1e-8 * max(1.0, np.max(np.abs(z[neq:]), initial=0.0)))
+    # active: a positive multiplier, or the side met to 1e-9 (weakly active sides are held as
+    # equalities too: they hold with equality at the optimum, and leaving them out lets the
+    # polished point cross them)
+    scale = max(1.0, np.max(np.abs(x)))
+    near = G @ x - h > -1e-9 * scale
+    act = np.flatnonzero(near | (z[neq:] > 1e-8 * max(1.0, np.max(np.abs(z[neq:]), initial=0.0))))
     Ae = sp.vstack([A[:neq], G[act]]).tocsc()
     be = np.concatenate([b[:neq], h[act]])
     K = sp.bmat([[sp.csc_matrix(P), Ae.T], [Ae, None]], format="csc")
@@ -199,7 +250,6 @@ def _polish(P, q, A, b, neq, x, z) -> np.ndarray:
             return x
     if not np.all(np.isfinite(xp)):
         return x
-    scale = max(1.0, np.max(np.abs(x)))
     feasible = np.all(G @ xp - h <= 1e-10 * scale) and np.allclose(A[:neq] @ xp, b[:neq],
                                                                    atol=1e-10 * scale)  # fmt: skip
     f = lambda v: 0.5 * v @ (P @ v) + q @ v  # noqa: E731
@@ -209,21 +259,26 @@ def _polish(P, q, A, b, neq, x, z) -> np.ndarray:
 # ---- the comparison -----------------------------------------------------------------------------
 @dataclass
 class Comparison:
-    """Outcome of :func:`compare`: statuses and the three relative differences."""
+    """Outcome of :func:`compare`: statuses, the three relative differences, and whether
+    riccati.c's point was certified optimal on its own (:func:`certified`) where it and the
+    reference differ by more than :data:`TOL` (or Clarabel stopped AlmostSolved)."""
 
     status: int
     ref_status: str
     err_w: float
     err_obj: float
     err_slack: float
+    certified: bool = False
 
     @property
     def agree(self) -> bool:
         if self.ref_status == "infeasible":
             return self.status == INFEASIBLE
-        if self.ref_status != "ok" or self.status != OK:
+        if self.status != OK:
             return False
-        return max(self.err_w, self.err_obj, self.err_slack) <= TOL
+        if self.ref_status != "ok":  # Clarabel undecided: the KKT certificate decides
+            return self.certified
+        return max(self.err_w, self.err_obj, self.err_slack) <= TOL or self.certified
 
 
 def compare(qp: QP, res: Result, ref: Reference) -> Comparison:
@@ -231,16 +286,28 @@ def compare(qp: QP, res: Result, ref: Reference) -> Comparison:
     err_w = |dw - w_ref|_inf / max(1, |w_ref|_inf), err_obj = |J - J_ref| / max(1, |J_ref|)
     with J riccati.c's own objective (info[4]), err_slack = |s - s_ref|_inf / max(1,
     |s_ref|_inf) over every soft side. Multipliers are not compared: with dependent active rows
-    they are not unique."""
-    if ref.status != "ok" or res.status != OK:
+    they are not unique. Where the points differ by more than TOL, riccati.c's counts as right
+    only if it is a KKT point on its own and its objective is no higher than the reference's
+    (to 1e-10): in directions as flat as the Levenberg term an IPM's point (polished or not)
+    is the less accurate one, and the solution is not determined to 1e-7 by its objective."""
+    from ..solvers.riccati_qp import solver_for
+
+    if res.status != OK or ref.status not in ("ok", "AlmostSolved"):
         return Comparison(res.status, ref.status, np.nan, np.nan, np.nan)
+    if ref.status != "ok":
+        return Comparison(res.status, ref.status, np.nan, np.nan, np.nan,
+                          certified(qp, solver_for(qp), res.dw))  # fmt: skip
     err_w = np.max(np.abs(res.dw - ref.w), initial=0.0) / max(1.0, np.max(np.abs(ref.w)))
     err_obj = abs(res.objective - ref.objective) / max(1.0, abs(ref.objective))
     keys = list(ref.slack)
     s_c = np.array([res.slack[j] for j in keys])
     s_r = np.array([ref.slack[j] for j in keys])
     err_s = np.max(np.abs(s_c - s_r), initial=0.0) / max(1.0, np.max(np.abs(s_r), initial=0.0))
-    return Comparison(res.status, ref.status, float(err_w), float(err_obj), float(err_s))
+    cert = False
+    if max(err_w, err_obj, err_s) > TOL:
+        no_worse = res.objective <= ref.objective + 1e-10 * max(1.0, abs(ref.objective))
+        cert = no_worse and certified(qp, solver_for(qp), res.dw)
+    return Comparison(res.status, ref.status, float(err_w), float(err_obj), float(err_s), cert)
 
 
 # ---- random OCP-QPs (SYNTHETIC) ----------------------------------------------------------------
