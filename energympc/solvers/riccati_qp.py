@@ -197,6 +197,29 @@ class Solver:
                                  ctypes.byref(sol), info.ctypes.data_as(_DP))  # fmt: skip
         return Result(dw, lam_a, slack, act_a.reshape(N, nu), int(st), info)
 
+    def timed_call(self, qp: QP, *, tol: float = 1e-9, reg: float = 1e-12):
+        """A zero-argument function making one cold ``emsr_solve`` on ``qp`` with every buffer
+        in place (the warm start reset each call): the C call alone, for benchmarks."""
+        N, nx, nu, _, _ = self.sizes
+        arrays = _flat(qp)
+        data = _Data(**{f: a.ctypes.data_as(_DP) for f, a in arrays.items()})
+        opts = _Opts(100, 4 * self.na_max, float(tol), float(reg))
+        dw, lam, slack = np.zeros(qp.nw), np.zeros(self.n_cand), np.zeros(self.n_cand)
+        act, info = np.zeros(N * nu, np.int32), np.zeros(NINFO)
+        sol = _Sol(dw.ctypes.data_as(_DP), lam.ctypes.data_as(_DP),
+                   slack.ctypes.data_as(_DP), act.ctypes.data_as(_IP))  # fmt: skip
+        args = (self.mem, ctypes.byref(data), ctypes.byref(opts), ctypes.byref(sol),
+                info.ctypes.data_as(_DP))  # fmt: skip
+        f = self.lib.emsr_solve
+
+        def call() -> int:
+            lam[:] = 0.0
+            act[:] = 0
+            return f(*args)
+
+        call.keep = (arrays, data, opts, sol, dw, slack, info)  # alive as long as the function
+        return call
+
 
 _SOLVERS: dict[tuple, Solver] = {}
 

@@ -131,6 +131,7 @@ class Reference:
     slack: dict[int, float]
     objective: float
     iterations: int
+    solve_s: float = float("nan")  # Clarabel's own solve time [s]
 
 
 def _conic(qp: QP, solver: Solver, reg: float):
@@ -221,7 +222,7 @@ def reference(qp: QP, solver: Solver, reg: float = 1e-12) -> Reference:
     # the optimal slack given w is max(0, a'w - beta); the IPM's own s of a side with l1 = 0
     # sits at ~sqrt(tol) where the cost is flat (1/2 l2 s^2), so it is not used
     slack = {ss[j].index: max(float(ss[j].a @ w - ss[j].beta), 0.0) for j in soft}
-    return Reference("ok", w, slack, objective(qp, w, slack, ss), r.iterations)
+    return Reference("ok", w, slack, objective(qp, w, slack, ss), r.iterations, r.solve_time)
 
 
 def _polish(P, q, A, b, neq, x, z) -> np.ndarray:
