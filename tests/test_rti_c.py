@@ -119,6 +119,22 @@ def test_status_max_iter_of_a_cold_start_is_flown_and_said(case):
     assert info["solver_status"] == "ok" and info["cold_start"] is False
 
 
+def test_a_failed_line_search_says_so_and_flies_the_last_accepted_iterate(case):
+    """A step tolerance no step can meet: the cold SQP runs until the merit stalls at the
+    rounding level near the optimum, where no halving decreases it: line_search (the old loop
+    accepted the last trial silently), flown as the last accepted iterate, and said so."""
+    x0, ref, cfg, _ = case
+    ctrl = _ctrl(case, tol=1e-300, rti_init_iterations=300)
+    u, info = ctrl.step(0.0, x0, ref)
+    assert info["solver_status"] == "line_search" and info["qp_status"] == "ok"
+    assert info["ok"] is True and "failed line search" in info["note"]
+    assert info["iterations"] < 300 and np.all(np.isfinite(u))
+    # the iterate flown is the converged one (the default tolerance's), to the SQP's tolerance
+    ok = _ctrl(case)
+    u_ok, _ = ok.step(0.0, x0, ref)
+    assert np.allclose(u, u_ok, atol=1e-5)
+
+
 def test_a_cold_start_whose_qp_failed_is_never_flown(case):
     """QP max_iter 1 on the cold start: its QP does not settle (qp_max_iter, its own code, not
     the SQP's max_iter), the C says do not fly, the hover input comes out, and Python agrees."""
@@ -194,3 +210,28 @@ def test_compiled_closed_loop_is_the_python_loop_in_wind(case):
     assert a.metrics["energy_used_wh"] == pytest.approx(b.metrics["energy_used_wh"], rel=1e-12)
     s_a, s_b = a.steps[10], b.steps[10]
     assert np.max(np.abs(s_a["predicted_x"] - s_b["predicted_x"])) < 1e-9
+
+
+def test_the_python_line_search_sqp_is_the_c_cold_start(case):
+    """The converged mode's Python SQP (EmbeddedSolver.solve, Gauss-Newton: exact=False) from
+    the cold guess is rti.c's cold start: the same iterations and the same plan, bit for bit
+    (one QP, one merit function: emsqp_penalty; its twin logic is held to the C here)."""
+    from energympc.solvers.embedded import EmbeddedSolver
+
+    x0, ref, cfg, _ = case
+    c = _ctrl(case)
+    _, info = c.step(0.0, x0, ref)
+    assert info["cold_start"] and info["iterations"] > 5
+    nx = c.ocp.nx
+    w = c.ocp.initial_guess(x0[:nx], c._hover_u())
+    r = EmbeddedSolver(c.ocp).solve(
+        x0[:nx],
+        np.array(c.solver.P),
+        c.cfg,
+        w,
+        max_iter=c.rti_init_iterations,
+        tol=c.tol,
+        exact=False,
+    )
+    assert r["status"] == "ok" and r["iterations"] == info["iterations"]
+    assert np.array_equal(r["w"], c.solver.plan)
