@@ -30,6 +30,7 @@ from __future__ import annotations
 from .config import (
     BIG,
     ENERGY_MEASURES,
+    NO_LIMIT,
     NREF,
     NU,
     NX,
@@ -42,7 +43,7 @@ from .radau import RadauOCP
 from .shooting import MultipleShootingOCP
 from .stage import ParamLayout, energy_rate, l_nc, tracking_error
 
-__all__ = ["BIG", "ENERGY_MEASURES", "NREF", "NU", "NX", "NZ", "TRANSCRIPTIONS",
+__all__ = ["BIG", "NO_LIMIT", "ENERGY_MEASURES", "NREF", "NU", "NX", "NZ", "TRANSCRIPTIONS",
            "MultipleShootingOCP", "NMPCConfig", "ParamLayout", "RadauOCP", "build_ocp",
            "energy_rate", "l_nc", "soft_constraint_bounds", "tracking_error"]  # fmt: skip
 

@@ -19,7 +19,10 @@ NZ = NX + NU
 NREF = 13
 ENERGY_MEASURES = ("soc_pct", "charge_mah", "energy_wh", "loss_wh")
 TRANSCRIPTIONS = ("multiple_shooting", "radau")
-BIG = 1e8  # stands for +inf in bounds that the QP solver sees
+# a bound with |value| >= NO_LIMIT is none: the one "no limit" value of the QPs, the NLPs and
+# the C (whose EMS_NO_LIMIT the generated energympc_dims.h takes from here)
+NO_LIMIT = 1e8
+BIG = NO_LIMIT  # (the transcriptions' name for it)
 SCALE_KEYS = ("track_scale", "energy_scale")
 
 # Sizes that allocate and the horizon, checked when a config is made. The linearisation, the QP

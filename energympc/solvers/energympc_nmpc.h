@@ -118,7 +118,7 @@ int ems_set_weights(ems_nmpc *m, const double *Q, const double *R, double mayer)
 int ems_set_model_params(ems_nmpc *m, const double *p);             /* EMS_NMODEL */
 int ems_set_input_bounds(ems_nmpc *m, const double *lo, const double *hi);
 /* z <= z_max [m, NED] on nodes 1..N; energy used <= eps and SOC_N >= reserve (soft; +-INFINITY
- * or |value| >= 1e8 = none) */
+ * or |value| >= EMS_NO_LIMIT = none) */
 int ems_set_limits(ems_nmpc *m, double z_max, double energy_eps, double soc_reserve);
 int ems_set_initial_input(ems_nmpc *m, const double *u);
 /* cold-start SQP: at most cold_iterations, stop when max |dw| < tol */
@@ -126,7 +126,7 @@ int ems_set_options(ems_nmpc *m, int cold_iterations, double tol);
 /* QP: active-set iterations, tolerance, Levenberg term (> 0; ems_set_params sets it from REG) */
 int ems_set_qp_options(ems_nmpc *m, int max_iter, double tol, double reg);
 /* battery rows on the predicted states, nodes 0..N-1: loaded cell voltage >= v_min_cell [V]
- * and pack current <= i_max [A] (+-INFINITY or |value| >= 1e8 = none), soft: a violation s
+ * and pack current <= i_max [A] (+-INFINITY or |value| >= EMS_NO_LIMIT = none), soft: a violation s
  * costs l1 s + 1/2 l2 s^2 (l1, l2 >= 0) */
 int ems_set_battery_limits(ems_nmpc *m, double v_min_cell, double i_max, double l1, double l2);
 /* a plan older than age_s [s] is never flown nor shifted: the fallback is the initial input

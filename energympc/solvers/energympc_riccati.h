@@ -30,8 +30,8 @@
 #ifndef EMS_QC
 #define EMS_QC 1 /* coupling rows (the OCP: energy used over the horizon) */
 #endif
-#ifndef EMS_NO_LIMIT
-#define EMS_NO_LIMIT 1e8 /* a bound with |value| >= this is absent (energympc.limits.NO_LIMIT) */
+#ifndef EMS_NO_LIMIT /* a bound with |value| >= this is absent: energympc_dims.h gives it */
+#error "energympc_dims.h must define EMS_NO_LIMIT (energympc.ocp.NO_LIMIT)"
 #endif
 
 #define EMS_QZ (EMS_NX + EMS_NU)

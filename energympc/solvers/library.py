@@ -23,6 +23,7 @@ import re
 from importlib import resources
 from pathlib import Path
 
+from ..ocp.config import NO_LIMIT
 from ..vehicle import model as M
 from . import codegen
 
@@ -83,6 +84,7 @@ def dims_header(ocp) -> str:
         f"#define EMS_NP {ocp.layout.size}       /* runtime parameters */",
         f"#define EMS_NMODEL {M.NP}     /* model parameters */",
         f"#define EMS_RK4_SUBSTEPS {ocp.substeps}",
+        f"#define EMS_NO_LIMIT {NO_LIMIT!r} /* |bound| >= this is none (energympc.ocp.NO_LIMIT) */",
         "/* indices in x and u (energympc.vehicle.model.IV, IP, IQ, ...) */",
         f"#define EMS_IV {M.IV.start}           /* velocity v_n, v_e, v_d [m/s] (3 entries) */",
         f"#define EMS_IW {M.IW.start}           /* body rates [rad/s] (3 entries) */",

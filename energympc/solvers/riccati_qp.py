@@ -24,6 +24,7 @@ from importlib import resources
 
 import numpy as np
 
+from ..ocp.config import NO_LIMIT
 from . import codegen
 from .library import LIBRARY_FLAGS
 
@@ -117,7 +118,8 @@ def c_source(N: int, nx: int, nu: int, qr: int, qc: int, na_max: int | None = No
     unit."""
     d = resources.files("energympc") / "solvers"
     dims = [f"#define EMS_N {N}", f"#define EMS_NX {nx}", f"#define EMS_NU {nu}",
-            f"#define EMS_QR {qr}", f"#define EMS_QC {qc}"]  # fmt: skip
+            f"#define EMS_QR {qr}", f"#define EMS_QC {qc}",
+            f"#define EMS_NO_LIMIT {NO_LIMIT!r}"]  # fmt: skip
     if na_max is not None:
         dims.append(f"#define EMS_NA_MAX {na_max}")
     header = (d / "energympc_riccati.h").read_text().replace('#include "energympc_dims.h"', "")

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from ..ocp.config import NO_LIMIT  # |bound| >= this is absent (the C's EMS_NO_LIMIT)
 from ..solvers.riccati_qp import INFEASIBLE, OK, QP, Result, Solver
 
-NO_LIMIT = 1e8  # energympc_riccati.h's EMS_NO_LIMIT: |bound| >= this is absent
 TOL = 1e-7
 FAMILIES = ("pd", "illcond", "degenerate", "many_active", "soft_l1", "soft_l2", "soft_both",
             "coupling", "infeasible")  # fmt: skip
