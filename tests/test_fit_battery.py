@@ -201,16 +201,25 @@ def test_too_few_samples(tmp_path, capsys):
 
 
 def test_pulse_test_without_rest(tmp_path, capsys):
+    """No rest: --method knots (SOC0 from a rest) still refuses in one line; the default fits
+    the initial SOC with the other parameters (issue 19)."""
     bp = _truth()
     t, i = _profile(300.0)
     i = i + 5.0  # never below the rest threshold
     p = tmp_path / "norest.csv"
-    _log(bp, t, i).to_csv(p, index=False)
+    _log(bp, t, i, soc0=90.0).to_csv(p, index=False)
     params = tmp_path / "p.yaml"
     out = tmp_path / "out"
     argv = ["fit-battery", str(p), "--cells", "4", "--out", str(out), "--params", str(params)]
-    _bad(capsys, argv, str(p), "rest")
+    _bad(capsys, argv + ["--method", "knots", "--capacity-ah", "2.2"], str(p), "no rest period")
     assert not out.exists() and not params.exists()
+    d = _json(capsys, ["fit-battery", str(p), "--cells", "4", "--capacity-ah", "2.2", "--json"])
+    assert d["method"] == "map" and d["model_choice"]["method"] == "map"
+    assert any(c.get("skipped") for c in d["model_choice"]["candidates"])  # knots: no rest
+    assert any("no rest period" in w for w in d["warnings"])
+    # SOC0 trades off against the MAP's OCV map on 300 s (its prior puts OCV(100 %) at
+    # v_max_cell_v, above this synthetic curve's top): the voltage is what must match
+    assert d["soc0_pct"] < 99.0 and d["rmse_mv_per_cell"] < 4.0
 
 
 def test_missing_column(tmp_path, capsys):

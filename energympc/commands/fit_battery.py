@@ -4,8 +4,11 @@ or a flight log (issue 9).
 FILE: a PX4 ULog (.ulg, topic battery_status), an ArduPilot DataFlash log (.bin/.log, BAT or CURR)
 or a CSV with columns t_s, current_a, voltage_v (current positive on discharge). The initial SOC
 comes from a rest period through the prior OCV curve (the --params file's, else the shipped
-pack's), then coulomb counting. --validate-fraction F fits on the first 1-F of the log and predicts
-the voltage of the rest from its current.
+pack's), then coulomb counting; without a rest it is fitted. --validate-fraction F fits on the
+first 1-F of the log and predicts the voltage of the rest from its current. Cells and capacity
+left out come from the log's parameters (said in the output, JSON "from_log"); --rc and --method
+left out are chosen by validation inside the fitting part
+(energympc/identification/battery_options.py).
 """
 
 from __future__ import annotations
@@ -18,7 +21,12 @@ def add_arguments(p):
     from ._common import finite_float, positive_int
 
     p.add_argument("file", metavar="FILE", help="battery log (.ulg, .bin, .log, .csv)")
-    p.add_argument("--cells", type=positive_int, required=True, metavar="N", help="cells in series")
+    p.add_argument(
+        "--cells",
+        type=positive_int,
+        metavar="N",
+        help="cells in series (default: the log's, e.g. PX4 BAT1_N_CELLS)",
+    )
     p.add_argument(
         "--parallel", type=positive_int, default=1, metavar="P", help="cells in parallel (1)"
     )
@@ -26,7 +34,8 @@ def add_arguments(p):
         "--capacity-ah",
         type=finite_float,
         metavar="Q",
-        help="capacity of one cell string [Ah] (default: the --params file's / shipped pack's)",
+        help="capacity of one cell string [Ah] (default: the log's BATT_CAPACITY / BAT1_CAPACITY, "
+        "else the --params file's, else fitted)",
     )
     p.add_argument(
         "--fit-capacity",
@@ -35,16 +44,20 @@ def add_arguments(p):
         "prior's shape with an offset",
     )
     p.add_argument(
-        "--rc", type=int, choices=(1, 2), default=1, help="number of RC pairs (default 1)"
+        "--rc",
+        choices=("1", "2", "auto"),
+        default="auto",
+        help="number of RC pairs (default auto: chosen with --method by validation inside the "
+        "fitting part)",
     )
     p.add_argument(
         "--method",
-        choices=("knots", "map"),
-        default="knots",
-        help="knots: free OCV knots over the fitted band, initial SOC from the first rest "
-        "(default); map: the prior OCV mapped affinely, initial SOC, capacity, initial RC "
-        "state and current-voltage delay fitted with priors (energympc/identification/"
-        "battery_map.py)",
+        choices=("knots", "map", "auto"),
+        default="auto",
+        help="knots: free OCV knots over the fitted band, initial SOC from the first rest; "
+        "map: the prior OCV mapped affinely, initial SOC, capacity, initial RC state and "
+        "current-voltage delay fitted with priors (energympc/identification/battery_map.py); "
+        "auto (default): the one that predicts best inside the fitting part",
     )
     p.add_argument(
         "--validate-fraction",
@@ -65,8 +78,8 @@ def add_arguments(p):
 def run(args) -> int:
     from ..battery import BatteryParams
     from ..errors import InputError
-    from ..identification.battery_fit import fit_battery
     from ..identification.battery_input import read_log
+    from ..identification.battery_options import fit_with_defaults
     from ..identification.battery_report import battery_lines, params_updates, write_battery_report
     from ..identification.paramfile import base_params, updated, write_params
     from ..io.atomic import final_paths, staged_folder
@@ -82,23 +95,24 @@ def run(args) -> int:
     base, exists = base_params(args.params)
     prior = BatteryParams.from_params(base) if exists else BatteryParams.default()
     df = read_log(args.file)
-    fit = fit_battery(
+    fit = fit_with_defaults(
         df,
-        n_series=args.cells,
+        cells=args.cells,
         n_parallel=args.parallel,
         capacity_ah=args.capacity_ah,
-        n_rc=args.rc,
+        n_rc=None if args.rc == "auto" else int(args.rc),
+        method=None if args.method == "auto" else args.method,
         validate_fraction=args.validate_fraction,
         prior=prior,
+        params_file=args.params if exists else None,
         source=str(args.file),
         fit_capacity=args.fit_capacity,
-        method=args.method,
     )
     new = None
     if args.params:
-        if exists and int(prior.n_series) != args.cells:
+        if exists and int(prior.n_series) != fit.n_series:
             fit.warnings.append(
-                f"--cells {args.cells} differs from {args.params} ({prior.n_series} cells): "
+                f"--cells {fit.n_series} differs from {args.params} ({prior.n_series} cells): "
                 "only the per-cell R0, RC and OCV keys are written"
             )
         # only the keys this fit identified: per-cell R0, the RC pairs, the OCV table

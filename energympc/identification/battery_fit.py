@@ -86,6 +86,10 @@ class BatteryFit:
     method: str = "knots"
     delay_s: float = 0.0  # fitted lag of the voltage behind the current channel (map)
     validation_by_soc: dict = field(default_factory=dict)
+    validation_refused: str | None = None  # the reason the prediction is no validation figure
+    from_log: dict = field(default_factory=dict)  # option -> {value, source} taken from the log
+    log_params: dict = field(default_factory=dict)  # every battery setting the log carries
+    model_choice: dict = field(default_factory=dict)  # how the default chose --rc / --method
 
     def as_dict(self) -> dict:
         d = {
@@ -98,7 +102,13 @@ class BatteryFit:
             "rmse_mv_per_cell": self.rmse_mv_per_cell,
         }
         if self.validate_fraction is not None:
-            d["validation_rmse_mv_per_cell"] = self.validation_rmse_mv_per_cell
+            # a refused prediction is no figure (battery_validate.refusal): null, with the reason
+            d["validation"] = "refused" if self.validation_refused else "accepted"
+            if self.validation_refused:
+                d["validation_reason"] = self.validation_refused
+            d["validation_rmse_mv_per_cell"] = (
+                None if self.validation_refused else self.validation_rmse_mv_per_cell
+            )
         d.update(
             {
                 "soc_range_pct": list(self.soc_range_pct),
@@ -123,6 +133,10 @@ class BatteryFit:
             d["validation_rmse_mv_per_cell_by_soc"] = self.validation_by_soc
         d["method"] = self.method
         d["delay_s"] = self.delay_s
+        d["from_log"] = dict(self.from_log)
+        d["log_params"] = dict(self.log_params)
+        if self.model_choice:
+            d["model_choice"] = dict(self.model_choice)
         return d
 
 
@@ -182,6 +196,7 @@ def fit_battery(
         fit_capacity=fit_capacity,
         source=src,
         warnings=warnings,
+        allow_no_rest=method == "map",  # the MAP fit estimates SOC0 (a rest only seeds it)
     )
     work = bin_log(fit_part, max_points)
     if len(work) < len(fit_part):
@@ -208,7 +223,10 @@ def fit_battery(
         v_rc0=fitted.v_rc0,
         delay_s=fitted.delay_s,
         rest_current_a=pre.rest_current_a,
-        band_lo_pct=pre.soc_band_pct[0],
+        # both OCV models keep the prior's shape outside the data (flat correction / affine
+        # map): the fitted OCV is defined over the prior table, which a prediction may not leave
+        band_pct=(float(prior.ocv_soc_pct[0]), float(prior.ocv_soc_pct[-1])),
+        data_band_pct=pre.soc_band_pct,
         warnings=warnings,
     )
     # 5. report
@@ -269,6 +287,7 @@ def _result(
         method=method,
         delay_s=float(fitted.delay_s),
         validation_by_soc=pr.validation_by_soc,
+        validation_refused=pr.refused,
         notes=[f"R0 pre-fit from {pre.n_steps} current steps"]
         if pre.r0_prefit_ohm is not None
         else [],

@@ -2,7 +2,9 @@
 within which bounds.
 
 1. Initial SOC: the first rest (|I| <= the rest threshold for >= ``MIN_REST_S``) through the
-   prior OCV curve, corrected by the charge drawn before it (coulomb counting, zero-order hold).
+   prior OCV curve, corrected by the charge drawn before it (coulomb counting, zero-order hold);
+   a log with no rest (``allow_no_rest``: a method that fits SOC0) starts from its first
+   ``NO_REST_S`` sag-corrected with the prior R0.
 2. OCV correction layout over the SOC band the fitting part covers: one knot per
    ``WIDE_SOC_PCT`` (at most ``MAX_KNOTS``), a single offset over a narrow band.
 3. R0, linear: at current steps (|dI| >= ``STEP_FRACTION`` of the current span, too fast for
@@ -19,6 +21,7 @@ from ..errors import InputError
 from .battery_input import columns
 
 MIN_REST_S = 1.0
+NO_REST_S = 5.0  # without a rest, the initial OCV is read from this much of the log's start
 STEP_FRACTION = 0.2  # a "step" moves the current by >= 20 % of the log's current span
 WIDE_SOC_PCT = 15.0  # one OCV knot per this much covered SOC (1 knot = an offset)
 MAX_KNOTS = 6
@@ -90,13 +93,14 @@ def prefit(
     fit_capacity: bool,
     source: str,
     warnings: list[str],
+    allow_no_rest: bool = False,
 ) -> Prefit:
     """Steps 1-3 of the module docstring on the fitting part; appends to ``warnings``."""
     q_pack = capacity_ah * n_parallel
     thr = rest_current_a if rest_current_a is not None else max(0.5, 0.05 * q_pack)
     t_f, i_f, v_f = columns(fit_part)
     soc0, soc0_full, rest_start = _initial_soc(
-        t_f, i_f, v_f, prior, n_series, n_parallel, q_pack, thr, source, warnings
+        t_f, i_f, v_f, prior, n_series, n_parallel, q_pack, thr, source, warnings, allow_no_rest
     )
     lo, hi, knots, corr_name = _ocv_layout(
         t_f, i_f, soc0, q_pack, np.asarray(prior.ocv_soc_pct, float), fit_capacity, warnings
@@ -111,17 +115,22 @@ def prefit(
     )
 
 
-def _initial_soc(t_f, i_f, v_f, prior, n_series, n_parallel, q_pack, thr, source, warnings):
+def _initial_soc(
+    t_f, i_f, v_f, prior, n_series, n_parallel, q_pack, thr, source, warnings, allow_no_rest
+):
     """(SOC0 through the prior OCV, SOC0 through the prior shifted to full charge, index where
-    the rest starts): step 1 of the module docstring."""
+    the rest starts, -1 without one): step 1 of the module docstring."""
     soc_tab = np.asarray(prior.ocv_soc_pct, float)
     v_prior = np.asarray(prior.ocv_cell_v, float)
     rest = find_rest(t_f, i_f, thr)
     if rest is None:
-        raise InputError(
-            f"{source}: field 'current_a': no rest period (|current| <= {thr:.2g} A for >= "
-            f"{MIN_REST_S:g} s) to fix the OCV and the initial SOC"
-        )
+        if not allow_no_rest:
+            raise InputError(
+                f"{source}: field 'current_a': no rest period (|current| <= {thr:.2g} A for >= "
+                f"{MIN_REST_S:g} s) to fix the OCV and the initial SOC of --method knots (--method "
+                "map, the default's choice for such logs, fits the initial SOC)"
+            )
+        return _loaded_soc(t_f, i_f, v_f, prior, n_series, n_parallel, thr, warnings)
     a, b = rest
     tail = slice(max(a, b - max(3, (b - a) // 2)), b)  # the settled end of the rest
     v_rest_cell = float(np.median(v_f[tail])) / n_series
@@ -158,6 +167,26 @@ def _initial_soc(t_f, i_f, v_f, prior, n_series, n_parallel, q_pack, thr, source
     )
     soc0_full = min(100.0, soc_rest_full + 100.0 * q_before_ah / q_pack)
     return soc0, soc0_full, a
+
+
+def _loaded_soc(t_f, i_f, v_f, prior, n_series, n_parallel, thr, warnings):
+    """(SOC0, SOC0 through the prior shifted to full charge, -1) of a log with no rest: the
+    first NO_REST_S of voltage, sag-corrected with the prior R0 (OCV = V/n_s + I R0 / n_p),
+    through the prior curve. Only a starting point and the prior mean of a fitted SOC0: the
+    RC sag and the prior's R0 bias it."""
+    soc_tab = np.asarray(prior.ocv_soc_pct, float)
+    v_prior = np.asarray(prior.ocv_cell_v, float)
+    head = t_f <= t_f[0] + NO_REST_S
+    v_oc = float(np.median(v_f[head] / n_series + i_f[head] * prior.r0_ohm / n_parallel))
+    soc0 = soc_from_ocv(v_oc, soc_tab, v_prior)
+    shift = float(prior.v_max_cell_v) - float(v_prior[-1])
+    soc0_full = soc_from_ocv(v_oc, soc_tab, v_prior + shift)
+    warnings.append(
+        f"no rest period (|I| <= {thr:.2g} A for >= {MIN_REST_S:g} s): the initial SOC is "
+        f"fitted with the other parameters, starting from {soc0_full:.1f} % (the first "
+        f"{NO_REST_S:g} s sag-corrected with the prior R0, through the prior OCV)"
+    )
+    return soc0, soc0_full, -1
 
 
 def _ocv_layout(t_f, i_f, soc0, q_pack, soc_tab, fit_capacity, warnings):

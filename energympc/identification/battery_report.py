@@ -33,6 +33,14 @@ def battery_lines(fit: BatteryFit) -> list[str]:
             f"  RC{j + 1}: R = {r * 1e3:.3f} mOhm{ci(f'rc{j + 1}_r_ohm', 1e3)}, "
             f"tau = {tau:.4g} s{ci(f'rc{j + 1}_tau_s')}"
         )
+    for k, v in fit.from_log.items():
+        lines.append(f"  from the log: {k} = {v['value']:g} ({v['source']})")
+    if fit.model_choice:
+        mc = fit.model_choice
+        lines.append(
+            f"  model: --rc {mc['rc']} --method {mc['method']}, chosen by {mc['by']}: "
+            + ", ".join(_candidate(c) for c in mc["candidates"])
+        )
     lines.append(f"  OCV: {fit.ocv_correction}")
     if fit.capacity_fitted:
         q = ci("capacity_ah", 1.0, " Ah")
@@ -48,12 +56,21 @@ def battery_lines(fit: BatteryFit) -> list[str]:
         parts = ", ".join(
             f"{k} {vp[k]:.1f} ({vp['n_' + k]} samples)" for k in ("loaded", "rest") if k in vp
         )
-        lines.append(
-            f"  RMSE (last {100 * fit.validate_fraction:.0f} % predicted) = "
-            f"{fit.validation_rmse_mv_per_cell:.2f} mV per cell ({parts})"
-        )
+        head = f"  RMSE (last {100 * fit.validate_fraction:.0f} % predicted)"
+        if fit.validation_refused:
+            lines.append(f"{head}: refused ({fit.validation_refused})")
+        else:
+            lines.append(f"{head} = {fit.validation_rmse_mv_per_cell:.2f} mV per cell ({parts})")
     lines += [f"  warning: {w}" for w in fit.warnings]
     return lines
+
+
+def _candidate(c: dict) -> str:
+    name = f"{c['rc']} RC {c['method']}"
+    if "skipped" in c:
+        return f"{name} skipped"
+    rmse = f"{name} {c['inner_validation_rmse_mv_per_cell']:.1f} mV/cell"
+    return rmse + (" (refused)" if "refused" in c else "")
 
 
 def write_battery_report(fit: BatteryFit, out_dir: str | Path) -> list[Path]:
@@ -77,7 +94,9 @@ def write_battery_report(fit: BatteryFit, out_dir: str | Path) -> list[Path]:
             a.axvline(d.t_s[~fitp].iloc[0], color="0.5", ls="--", lw=0.8)
     ax[0].set_ylabel("pack voltage [V]")
     title = f"{Path(fit.source).name}: RMSE {fit.rmse_mv_per_cell:.1f} mV/cell (fit)"
-    if fit.validation_rmse_mv_per_cell is not None:
+    if fit.validation_refused:
+        title += ", prediction refused as a validation"
+    elif fit.validation_rmse_mv_per_cell is not None:
         title += f", {fit.validation_rmse_mv_per_cell:.1f} mV/cell (predicted)"
     ax[0].set_title(title, fontsize=10)
     ax[0].legend(fontsize=8)

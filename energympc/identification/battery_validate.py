@@ -5,7 +5,8 @@ The fitting part (the first k samples) is simulated from the fitted initial stat
 ``validate_fraction`` the rest is predicted from its current alone, starting from the state
 (SOC, V_RC) one zero-order-hold step after the last fitted sample. Errors are RMSE per cell
 [mV]: over each part, and over the predicted part split by load (|I| above the rest threshold
-or not) and by 10 % band of the model's SOC.
+or not) and by 10 % band of the model's SOC. A prediction whose SOC leaves 0-100 % or the
+band where the fitted OCV is identified is refused as a validation figure (:func:`refusal`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import pandas as pd
 from .battery_input import columns
 from .battery_map import shift_current
 
+BAND_SLACK_PCT = 2.0  # SOC a prediction may leave the fitted band by (coulomb-count rounding)
+
 
 @dataclass
 class Prediction:
@@ -28,6 +31,28 @@ class Prediction:
     validation_rmse_mv_per_cell: float | None = None
     validation_parts: dict = field(default_factory=dict)
     validation_by_soc: dict = field(default_factory=dict)
+    refused: str | None = None  # why the validation figure is not one (None: it is)
+
+
+def refusal(soc_pred, band_pct: tuple[float, float]) -> str | None:
+    """Why a prediction is no validation figure, else None: its SOC leaves 0-100 % (the
+    capacity or the initial SOC is wrong: the coulomb count is not the pack's) or the band
+    where the fitted OCV is identified (``band_pct``, BAND_SLACK_PCT of slack; beyond it the
+    error measures an OCV nobody fitted)."""
+    lo, hi = float(np.min(soc_pred)), float(np.max(soc_pred))
+    if lo < 0.0 or hi > 100.0 + BAND_SLACK_PCT:
+        what = f"{lo:.1f} %" if lo < 0.0 else f"{hi:.1f} %"
+        return (
+            f"the predicted SOC reaches {what}, outside 0-100 %: the capacity or the initial SOC "
+            "is wrong (give --capacity-ah, or check --cells)"
+        )
+    b_lo, b_hi = band_pct
+    if lo < b_lo - BAND_SLACK_PCT or hi > b_hi + BAND_SLACK_PCT:
+        return (
+            f"the predicted SOC spans {lo:.1f}-{hi:.1f} %, outside the SOC band where the fitted "
+            f"OCV is identified ({b_lo:.1f}-{b_hi:.1f} %): the error there is the prior's"
+        )
+    return None
 
 
 def predict(
@@ -39,12 +64,15 @@ def predict(
     v_rc0,
     delay_s: float,
     rest_current_a: float,
-    band_lo_pct: float,
+    band_pct: tuple[float, float],
+    data_band_pct: tuple[float, float],
     warnings: list[str],
 ) -> Prediction:
     """The module docstring on the cleaned log ``d``: ``bp`` from (``soc0_pct``, ``v_rc0``),
-    the voltage lagging the current by ``delay_s``; appends to ``warnings`` when the predicted
-    part leaves the fitted SOC band (from ``band_lo_pct``)."""
+    the voltage lagging the current by ``delay_s``; the validation figure is refused (with its
+    reason, also in ``warnings``) when the predicted SOC leaves ``band_pct`` (the SOC range
+    the fitted OCV is defined on) or 0-100 %; leaving ``data_band_pct`` (the SOC the fitting
+    part covered) is warned."""
     n_series, n_all = int(bp.n_series), len(d)
     t_a, i_a, v_a = columns(d)
     i_log = i_a
@@ -63,10 +91,14 @@ def predict(
                 out.validation_parts[name] = _rmse_mv(err[m], n_series)
                 out.validation_parts[f"n_{name}"] = int(m.sum())
         out.validation_by_soc = _by_soc_band(err, soc_all[k_split:], n_series)
-        if soc_all[k_split:].min() < band_lo_pct - 2.0:
+        out.refused = refusal(soc_all[k_split:], band_pct)
+        if out.refused:
+            warnings.append(f"validation refused: {out.refused}")
+        elif soc_all[k_split:].min() < data_band_pct[0] - BAND_SLACK_PCT:
             warnings.append(
                 f"the predicted part reaches {soc_all[k_split:].min():.1f} % SOC, below the "
-                f"fitted band ({band_lo_pct:.1f} %): the OCV there is the prior's"
+                f"band the fit saw ({data_band_pct[0]:.1f} %): the OCV there is the prior "
+                "curve's shape (mapped or offset)"
             )
     out.data = pd.DataFrame(
         {

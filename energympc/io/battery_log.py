@@ -9,7 +9,8 @@ One DataFrame whatever the source, for ``fit-battery`` and ``fit-current``:
     throttle       [0-1] mean of the motor outputs, held from the last output sample (optional)
 
 ``df.attrs['source']`` names the file, ``df.attrs['warnings']`` lists one-line strings saying
-what was skipped or assumed. Sources (by content, then suffix):
+what was skipped or assumed, ``df.attrs['log_params']`` (flight logs) holds the battery settings
+the log carries (:class:`.log_params.LogBatteryParams`). Sources (by content, then suffix):
 
 - PX4 ULog (.ulg, pyulog): ``battery_status`` (voltage_v, else voltage_filtered_v; current_a,
   else current_filtered_a; discharged_mah), the instance with data; throttle from
@@ -26,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
+from .log_params import ardupilot_battery_params, px4_battery_params
 
 GAP_FACTOR, GAP_MIN_S = 10.0, 5.0  # a gap: 10 sample periods and at least 5 s
 PX4_NO_CURRENT = -0.5  # PX4 logs current_a = -1 when the pack has no current sensor
@@ -186,7 +188,7 @@ def _ulog_battery(ulog, src, warnings):
         cur = np.where(nocur, np.nan, cur)
     _, mah = field(best, "discharged_mah")
     t = np.asarray(best.data["timestamp"], float) * 1e-6
-    return t, volt, cur, mah
+    return t, volt, cur, mah, int(best.multi_id)
 
 
 def _ulog_throttle(ulog, src, esc_range_us, warnings):
@@ -244,7 +246,7 @@ def read_ulog_battery(p: Path, src, esc_range_us) -> pd.DataFrame:
         ) from None
     if getattr(ulog, "file_corruption", False):
         warnings.append("the ULog has corrupted records (pyulog skipped them)")
-    t, volt, cur, mah = _ulog_battery(ulog, src, warnings)
+    t, volt, cur, mah, inst = _ulog_battery(ulog, src, warnings)
     th = _ulog_throttle(ulog, src, esc_range_us, warnings)
     thr = None if th is None else hold(th[0], th[1], t)
     if th is None:
@@ -253,6 +255,7 @@ def read_ulog_battery(p: Path, src, esc_range_us) -> pd.DataFrame:
         t, volt, cur, mah=mah, throttle=thr, src=src, warnings=warnings, origin="battery_status"
     )
     df.attrs["warnings"] = warnings
+    df.attrs["log_params"] = px4_battery_params(dict(ulog.initial_parameters), inst)
     return df
 
 
@@ -290,6 +293,7 @@ def read_dataflash_battery(p: Path, src, esc_range_us, user_range) -> pd.DataFra
         origin=d["message"],
     )
     df.attrs["warnings"] = warnings
+    df.attrs["log_params"] = ardupilot_battery_params(d["params"])
     return df
 
 

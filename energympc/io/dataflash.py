@@ -469,7 +469,7 @@ def read_dataflash(
     """Battery and throttle series of a DataFlash log.
 
     Returns ``{t_s, voltage_v, current_a, discharged_mah, throttle_t_s, throttle, message,
-    warnings}`` (arrays on the autopilot's boot clock; ``current_a`` / ``discharged_mah`` /
+    warnings, params}`` (arrays on the autopilot's boot clock; ``current_a`` / ``discharged_mah`` /
     ``throttle`` None when not logged).
     """
     p = Path(path)
@@ -518,6 +518,7 @@ def read_dataflash(
         "throttle": None if thr is None else thr[1],
         "message": name,
         "warnings": warnings,
+        "params": dict(getattr(reader, "params", {}) or {}),  # PARM values (last logged)
     }
 
 

@@ -103,12 +103,19 @@ def _msg(kind: str, payload: bytes) -> bytes:
     return struct.pack("<HB", len(payload), ord(kind)) + payload
 
 
-def write_ulog(path: str | Path, topics: dict[str, dict[str, np.ndarray]]) -> Path:
+def write_ulog(
+    path: str | Path, topics: dict[str, dict[str, np.ndarray]], params: dict | None = None
+) -> Path:
     """Write a minimal ULog: ``topics`` maps name -> {field: array}; ``timestamp`` (uint64, us)
     is required; fields named ``name[i]`` become one float array ``float[n] name``. A key
-    ``name#k`` is instance (multi id) k of topic ``name`` (same fields as the first)."""
+    ``name#k`` is instance (multi id) k of topic ``name`` (same fields as the first).
+    ``params`` (name -> int or float) become the initial parameters (int32_t / float)."""
     out = bytearray(_MAGIC + bytes([1]) + struct.pack("<Q", 0))
     out += _msg("B", bytes(16) + struct.pack("<3Q", 0, 0, 0))  # no compat/incompat flags
+    for name, val in (params or {}).items():
+        kind, code = ("int32_t", "<i") if isinstance(val, int) else ("float", "<f")
+        key = f"{kind} {name}".encode()
+        out += _msg("P", bytes([len(key)]) + key + struct.pack(code, val))
     layouts = []
     formats_done = set()
     for msg_id, (key, fields) in enumerate(topics.items()):
