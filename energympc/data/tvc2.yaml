@@ -77,3 +77,20 @@ propulsion:
   # `energympc fit-propulsion BENCH.csv` fits both from a bench export that logs voltage.
   v_ref_v: 14.8
   voltage_exponent: 1.0             # d_eff = d (V / v_ref_v)^exponent (1: the ESC's PWM duty)
+sensors:
+  # The power module that measures pack voltage and current (energympc/simulation/sensors.py):
+  # a Holybro PM02-class analog module on a 12-bit, 3.3 V ADC. Resolutions = one ADC count through
+  # the module's divider (~18.1:1) and current scale (~36.4 A/V); noise levels are ASSUMPTIONS
+  # (issue 19's 10 mV / 0.3 A); latency likewise. battery_status at 10 Hz (PX4 on the vehicle).
+  rate_hz: 10.0
+  voltage_noise_v: 0.01
+  current_noise_a: 0.3
+  voltage_resolution_v: 0.0146
+  current_resolution_a: 0.029
+  voltage_bias_v: 0.0
+  current_bias_a: 0.0
+  latency_s: 0.02
+  latency_jitter_s: 0.005
+  dropout_probability: 0.0
+  dropout_mean_s: 0.5
+  seed: 0

@@ -159,6 +159,33 @@ FRACTION = Num(lo=0.0, hi=1.0, lo_open=True)
 POLY2 = {"c2": ANY, "c1": ANY, "c0": ANY}
 LINE = {"c1": ANY, "c0": ANY}
 
+#: the ``sensors`` section: key -> (spec, default); the defaults and where they come from are
+#: documented in energympc/simulation/sensors.py (a PM02-class power module, a 12-bit ADC)
+SENSORS: dict[str, tuple] = {
+    "rate_hz": (POS, 10.0),
+    "voltage_noise_v": (NONNEG, 0.01),
+    "current_noise_a": (NONNEG, 0.3),
+    "voltage_resolution_v": (NONNEG, 0.0146),
+    "current_resolution_a": (NONNEG, 0.029),
+    "voltage_bias_v": (ANY, 0.0),
+    "current_bias_a": (ANY, 0.0),
+    "latency_s": (Num(lo=0.0, hi=10.0), 0.02),
+    "latency_jitter_s": (Num(lo=0.0, hi=10.0), 0.005),
+    "dropout_probability": (Num(lo=0.0, hi=1.0), 0.0),
+    "dropout_mean_s": (POS, 0.5),
+    "seed": (Num(lo=0, integer=True), 0),
+}
+SENSORS_DEFAULTS = {k: d for k, (_, d) in SENSORS.items()}
+# every key may be left out (its default holds)
+_SENSORS_SPEC = {k: Num(**{**s.__dict__, "optional": True}) for k, (s, _) in SENSORS.items()}
+
+
+def validate_sensors(d: dict, src: str = "<sensors>") -> dict:
+    """A ``sensors`` mapping validated (one-line InputError naming ``sensors.<key>``), with the
+    defaults for absent keys."""
+    return {**SENSORS_DEFAULTS, **_validate(d, _SENSORS_SPEC, src, "sensors")}
+
+
 PARAMS_SCHEMA: dict[str, Any] = {
     "mass_kg": POS,
     "inertia_kgm2": {"xx": POS, "yy": POS, "zz": POS},
@@ -206,6 +233,8 @@ PARAMS_SCHEMA: dict[str, Any] = {
         "v_ref_v": POS,
         "voltage_exponent": Num(lo=0.0, hi=3.0),
     },
+    # the power module's measurement of pack voltage and current (energympc.simulation.sensors)
+    "sensors": {**_SENSORS_SPEC, "optional": True},
 }
 
 CONSTRAINTS_SCHEMA: dict[str, Any] = {
