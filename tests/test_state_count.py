@@ -128,6 +128,30 @@ def test_bench_battery_states_json_has_the_side_by_side_keys(capsys):
     assert r["rti_state_ratio_median"] == c["ratio"]["median"]
     assert r["rti_full_state_median_ms"] == a["median_ms"]
     assert r["rti_14_state_median_ms"] == b["median_ms"]
+    rows = c["battery_rows"]  # the 16-state OCP with its battery rows active, alongside
+    assert (rows["nx"], rows["steps"], rows["failures"]) == (16, 48, 0)
+    assert 0 < rows["rows_active_steps"] <= rows["steps"]
+    assert rows["ratio"]["median"] == pytest.approx(rows["median_ms"] / b["median_ms"], rel=1e-12)
+    assert r["rti_battery_rows_ratio_median"] == rows["ratio"]["median"]
+    assert r["rti_battery_rows_median_ms"] == rows["median_ms"]
+
+
+@pytest.mark.parametrize("rc", [2, 0])
+def test_the_c_rti_step_reports_the_unpacked_plan(case, rc):
+    """The C RTI's predicted_x/u/t (views of one copy of the plan) are ocp.unpack's, padded to
+    the plant's 16 columns, and keep their values when the next step overwrites the plan."""
+    x0, ref, cfg, params = case
+    ctrl = NMPCController(cfg.replace(battery_rc_states=rc), params=params)
+    first = ctrl.step(0.0, x0, ref)[1]
+    kept = first["predicted_x"].copy(), first["predicted_u"].copy()
+    infos = [first] + [ctrl.step(0.02 * k, x0, ref)[1] for k in (1, 2)]
+    X, U = ctrl.ocp.unpack(ctrl.solver.plan)
+    assert np.array_equal(infos[-1]["predicted_x"], ctrl.pad_plan_states(X))
+    assert np.array_equal(infos[-1]["predicted_u"], U)
+    assert infos[-1]["predicted_x"].shape == (ctrl.ocp.N + 1, M.NX)
+    assert np.allclose(infos[-1]["predicted_t"], 0.04 + ctrl.ocp.node_times(cfg.h), atol=0)
+    assert np.array_equal(first["predicted_x"], kept[0])  # not the C loop's buffer
+    assert np.array_equal(first["predicted_u"], kept[1])
 
 
 def test_the_battery_rows_of_the_full_state_see_the_rc_sag_that_the_14_state_does_not(case):

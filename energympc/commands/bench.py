@@ -109,6 +109,14 @@ def format_state_count(c: dict) -> str:
                  f"{q['prep_median']:>8.3f}{q['feedback_median']:>10.3f}{q['c_median']:>9.3f}"
                  f"   ({c['nx_full']}-state / {c['nx_reduced']}-state; load average "
                  f"{c['load_average_1min']})")  # fmt: skip
+    if "battery_rows" in c:  # the full-state OCP with its battery rows active, alongside
+        r, q = c["battery_rows"], c["battery_rows"]["ratio"]
+        lines.append(f"{'+rows':>6}{r['steps']:>7d}{r['median_ms']:>9.3f}{r['p90_ms']:>9.3f}"
+                     f"{r['p99_ms']:>9.3f}{r['prep_median_ms']:>8.3f}"
+                     f"{r['feedback_median_ms']:>10.3f}{r['c_median_ms']:>9.3f}   (v >= "
+                     f"{r['v_min_cell_v']:g} V, I <= {r['i_max_a']:g} A; rows active in "
+                     f"{r['rows_active_steps']} steps; median {q['median']:.3f}x the "
+                     f"{c['nx_reduced']}-state)")  # fmt: skip
     return "\n".join(lines)
 
 

@@ -143,6 +143,7 @@ class NMPCController:
     # construction / tuning ---------------------------------------------------------------------
     def _build(self):
         self.ocp = build_ocp(self.cfg)
+        self._grid = None  # (h, reference times, node times) of the C RTI's step
         self._c_rti = self.solver_kind == "embedded" and self.mode == "rti"
         if self._c_rti:
             from ..solvers.embedded import RTISolver
@@ -349,7 +350,7 @@ class NMPCController:
         if x.shape not in ((M.NX,), (self.ocp.nx,)):
             return None, None
         x_ocp = x[: self.ocp.nx]
-        return x_ocp, (x if np.all(np.isfinite(x)) else x_ocp)
+        return x_ocp, (x if np.isfinite(x).all() else x_ocp)
 
     def pad_plan_states(self, X: np.ndarray) -> np.ndarray:
         """Plan states with the plant's NX columns (RC voltages of a reduced OCP: 0)."""
@@ -453,14 +454,21 @@ class NMPCController:
         """The embedded RTI: one call into the C loop (see the module docstring)."""
         from ..solvers.embedded import STATUS
 
-        x, x_meas = self._measured(x)
-        info = {"mode": self.mode, "solver": self.solver_name, "ocp_nx": self.ocp.nx}
-        if x is None:
+        # the OCP's state (_measured's, without the finiteness test of the whole measurement,
+        # which only the throttle cap of the Python path uses; the C takes NaN states)
+        x = np.asarray(x, dtype=float).reshape(-1)
+        nx = self.ocp.nx
+        info = {"mode": self.mode, "solver": self.solver_name, "ocp_nx": nx}
+        if x.shape != (M.NX,) and x.shape != (nx,):
             return self._fail(t, t0, "nonfinite", info)
+        x = x[:nx]
         S = self.solver
+        h = self.cfg.h
+        if self._grid is None or self._grid[0] != h:  # the horizon's time grids, once per h
+            self._grid = (h, self.ocp.ref_times(h), self.ocp.node_times(h))
         try:
             self.sync_c()
-            code = S.step(t, x, reference.states(t + self.ocp.ref_times(self.cfg.h)))
+            code = S.step(t, x, reference.states(t + self._grid[1]))
         except FLIGHT_ERRORS as e:  # as in the Python path: recorded, never flown
             from ..errors import exception_record
 
@@ -488,12 +496,27 @@ class NMPCController:
                     f"cold start stopped {why}: its last accepted iterate is flown "
                     "(the next steps are real-time iterations from it)"
                 )
-            X, U = self.ocp.unpack(S.plan)
-            info.update(predicted_x=self.pad_plan_states(X), predicted_u=U,
-                        predicted_t=t + self.ocp.node_times(self.cfg.h))  # fmt: skip
+            X, U = self._plan_views(S.plan)
+            info.update(predicted_x=X, predicted_u=U, predicted_t=t + self._grid[2])
         info.update(solve_ms=(time.perf_counter() - t0) * 1e3,
                     cpu_ms=(time.process_time() - self._cpu0) * 1e3)  # fmt: skip
         return u, info
+
+    def _plan_views(self, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(pad_plan_states(X), U) of ``ocp.unpack`` of the C loop's plan (multiple shooting:
+        w = [x_0 u_0 ... x_N]): the same values, as views of one copy of it for the full state
+        (the hot path: no stacking)."""
+        N, nz, nx = self.ocp.N, self.ocp.nz, self.ocp.nx
+        # (N + 1) rows of nz: w, then the inputs' place of node N (unused); a copy, as the C
+        # loop overwrites its plan at the next step
+        buf = np.empty((N + 1) * nz)
+        buf[: plan.size] = plan
+        rows = buf.reshape(N + 1, nz)
+        if nx == M.NX:
+            return rows[:, :nx], rows[:N, nx:]
+        X = np.zeros((N + 1, M.NX))  # a reduced OCP: the plant's RC voltages at 0
+        X[:, :nx] = rows[:, :nx]
+        return X, rows[:N, nx:]
 
     def _fail(self, t, t0, status, info):
         u = self._fallback_u(t)

@@ -184,7 +184,7 @@ class MultipleShootingOCP:
 
     def _mapped(self, W, P):
         X, U, xN, Xref = self._split(W, P)
-        out = self.f_stage.map(self.N, "serial")(X, U, Xref[:, : self.N], P)
+        out = _per_stage(self.f_stage, self.N, X, U, Xref[:, : self.N], P)
         term = self.f_term(xN, Xref[:, self.N], P)
         return X, U, xN, out, term
 
@@ -266,7 +266,7 @@ class MultipleShootingOCP:
         X, U, xN, st, term = self._mapped(W, P)
         xn, A, B, l, g, H, E, dE, _ = st
         b = xn - ca.horzcat(X[:, 1:], xN)
-        V, dV, cur, dI = self._pack_map()(X, U, P)
+        V, dV, cur, dI = _per_stage(self._pack_map(), self.N, X, U, P)
         outs = [b, A, B, g, H, dE, term[1], term[2], ca.sum2(E), ca.sum2(l) + term[0],
                 V, dV, cur, dI]  # fmt: skip
         return ca.Function("ems_lin", [W, P], [ca.densify(o) for o in outs], ["w", "P"],
@@ -274,9 +274,10 @@ class MultipleShootingOCP:
                             "V", "dV", "I", "dI"])  # fmt: skip
 
     def _pack_map(self) -> ca.Function:
-        """(X, U, P) -> loaded cell voltage V [V] and pack current I [A] at nodes 0..N-1 under
-        each node's input, with their gradients over z_k = (x_k, u_k): the pack output of the
-        one model, which the QP's battery rows linearise (the limits on the predicted states)."""
+        """(x, u, P) -> loaded cell voltage V [V] and pack current I [A] at a node under its
+        input, with their gradients over z_k = (x_k, u_k) (:func:`_per_stage` maps it over the
+        nodes 0..N-1): the pack output of the one model, which the QP's battery rows linearise
+        (the limits on the predicted states)."""
         x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", NU)
         Ps = ca.SX.sym("P", self.layout.size)
         p = Ps[self.layout.slices["p"]]
@@ -285,7 +286,7 @@ class MultipleShootingOCP:
         cur = M.current_a(x, u, p)
         f = ca.Function("ems_pack", [x, u, Ps],
                         [v_cell, ca.gradient(v_cell, z), cur, ca.gradient(cur, z)])  # fmt: skip
-        return f.map(self.N, "serial")
+        return f
 
     def cost_terms_function(self) -> ca.Function:
         """(w, P) -> (J_track, J_energy): tracking cost sum h l + mayer l_nc (unweighted) and the
@@ -296,6 +297,14 @@ class MultipleShootingOCP:
         E, l_track = self.f_stage_cost.map(self.N, "serial")(X, U, Xref[:, : self.N], P)
         term = self.f_term(xN, Xref[:, self.N], P)
         return ca.Function("ems_cost_terms", [W, P], [ca.sum2(l_track) + term[3], ca.sum2(E)])
+
+
+def _per_stage(f: ca.Function, n: int, *args):
+    """f's outputs over n stages, horizontally concatenated (what ``f.map(n)`` returns): one
+    call per stage on column k of each matrix argument; a column vector argument (P) is read
+    by every call in place, where a map takes a repmat of n copies of it first."""
+    calls = [f(*[a if a.shape[1] == 1 else a[:, k] for a in args]) for k in range(n)]
+    return [ca.horzcat(*[c[i] for c in calls]) for i in range(f.n_out())]
 
 
 # --------------------------------------------------------------------------------------------

@@ -122,11 +122,46 @@ def dims_header(ocp) -> str:
     return "\n".join(lines)
 
 
+# pow(x, 1) is x and pow(x, 0) is 1 exactly (C99 F.9.4.4; x^1 is representable, pow rounds to
+# within an ulp): the model's ESC exponent gamma is 1 (PWM duty) and its derivatives take
+# x^(gamma - 1), so the generated model's ~2400 pow calls per linearisation are these two cases
+_POW = re.compile(r"\bpow\(")
+_EMS_POW = """
+/* pow with its exact cases y = 1 and y = 0 first (energympc.solvers.library.model_source) */
+static double ems_pow(double x, double y) { return y == 1.0 ? x : (y == 0.0 ? 1.0 : pow(x, y)); }
+"""
+
+
+# CasADi's runtime helpers (casadi_sq, casadi_fmax, casadi_copy, ...) have external linkage: in
+# a shared library every call goes through the PLT and none is inlined (~14k calls per
+# linearisation). Static, they are inlined. fmax/fmin as glibc's x86-64 ones compute them
+# (maxsd/minsd: y when x == y; the other operand when one is NaN), without the call.
+_HELPER = re.compile(r"^(casadi_real|casadi_int|void) (casadi_\w+)\(", re.M)
+_FMAX = ("  return fmax(x, y);\n", "  return (x > y || y != y) ? x : y; /* fmax */\n")
+_FMIN = ("  return fmin(x, y);\n", "  return (x < y || y != y) ? x : y; /* fmin */\n")
+
+
+def _fast_helpers(src: str) -> str:
+    """``src`` with its used CasADi helpers static, fmax/fmin inline and pow as ``ems_pow``:
+    the same values (see ``_POW``, ``_HELPER``)."""
+
+    def static(m: re.Match) -> str:  # (an unused static is -Wunused-function)
+        used = src.count(m.group(2) + "(") > 1
+        return ("static " if used else "") + m.group(0)
+
+    src = _HELPER.sub(static, src).replace(*_FMAX).replace(*_FMIN)
+    src, n = _POW.subn("ems_pow(", src)
+    head = "#include <math.h>\n"
+    i = src.index(head) + len(head)
+    return src[:i] + _EMS_POW + src[i:] if n else src
+
+
 def model_source(ocp) -> str:
     """``ems_model.c``: the CasADi-generated ``ems_lin``, ``ems_plant`` and ``ems_cost_terms``
-    (the plan's unweighted tracking cost and energy, :meth:`cost_terms_function`)."""
+    (the plan's unweighted tracking cost and energy, :meth:`cost_terms_function`), with its
+    helpers made fast (:func:`_fast_helpers`: the same values)."""
     fs = [ocp.linearization_function(), plant_function(), ocp.cost_terms_function()]
-    return strict_c(codegen.c_source(fs, "ems_model"))
+    return _fast_helpers(strict_c(codegen.c_source(fs, "ems_model")))
 
 
 def project_files(ocp) -> dict[str, str]:

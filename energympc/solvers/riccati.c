@@ -17,6 +17,7 @@
 #include "energympc_riccati.h"
 
 #include <math.h>
+#include <float.h>
 #include <string.h>
 
 #define NX EMS_NX
@@ -36,6 +37,7 @@
 
 typedef struct {
   double P[NN + 1][NX * NX], M[NN][NU * NU], Nx[NN][NU * NX], K[NN][NU * NX], L[NN][NU * NU];
+  double At[NN][NX * NX], Bt[NN][NU * NX], NKt[NN][2 * NX * NU]; /* A', B', [N' K'] (factorize) */
   double p[NN + 1][NX], kff[NN][NU], m[NN][NU];
   double dx[NN + 1][NX], du[NN][NU], dxb[NN + 1][NX], dub[NN][NU];
   double gq[NN][NZ], gqN[NX], fv[NN][NU];
@@ -109,15 +111,22 @@ static void chol_solve(const double *L, double *x, int n, int ld) { /* x <- (L L
 }
 
 /* ---- Riccati factorisation with the inputs fixed where act != 0 ------------------------------ */
+/* (A' and B' are kept, At and Bt: A' x read as At x is a matrix-vector product the compiler
+ * vectorises across rows; the same products, summed in the same order, the same rounding) */
 static int factorize(RMem *m, const int *act) {
   const emsr_data *d = m->d;
-  double PA[NX * NX], PB[NX * NU], Mt[NU * NU];
+  double PA[NX * NX], PB[NX * NU], Mt[NU * NU], Kr[NU][NX], Nt[NX * NU];
   for (int i = 0; i < NX * NX; ++i) m->P[NN][i] = d->HN[i];
   for (int i = 0; i < NX; ++i) m->P[NN][i + i * NX] += m->reg;
   for (int k = NN - 1; k >= 0; --k) {
     const double *A = d->A + k * NX * NX, *B = d->B + k * NX * NU, *H = d->H + k * NZ * NZ;
     const double *Pn = m->P[k + 1];
     double *Pk = m->P[k], *Mk = m->M[k], *Nk = m->Nx[k], *Kk = m->K[k];
+    double *At = m->At[k], *Bt = m->Bt[k];
+    for (int j = 0; j < NX; ++j) {
+      for (int i = 0; i < NX; ++i) At[i + j * NX] = A[j + i * NX];
+      for (int i = 0; i < NU; ++i) Bt[i + j * NU] = B[j + i * NX];
+    }
     for (int j = 0; j < NX; ++j)
       for (int i = 0; i < NX; ++i) {
         double s = 0;
@@ -133,19 +142,19 @@ static int factorize(RMem *m, const int *act) {
     for (int j = 0; j < NU; ++j)
       for (int i = 0; i < NU; ++i) {
         double s = H[(NX + i) + (NX + j) * NZ];
-        for (int l = 0; l < NX; ++l) s += B[l + i * NX] * PB[l + j * NX];
+        for (int l = 0; l < NX; ++l) s += Bt[i + l * NU] * PB[l + j * NX];
         Mk[i + j * NU] = s + (i == j ? m->reg : 0.0);
       }
     for (int j = 0; j < NX; ++j)
       for (int i = 0; i < NU; ++i) {
         double s = H[(NX + i) + j * NZ];
-        for (int l = 0; l < NX; ++l) s += B[l + i * NX] * PA[l + j * NX];
+        for (int l = 0; l < NX; ++l) s += Bt[i + l * NU] * PA[l + j * NX];
         Nk[i + j * NU] = s;
       }
     for (int j = 0; j < NX; ++j)
       for (int i = 0; i <= j; ++i) {
         double s = H[i + j * NZ];
-        for (int l = 0; l < NX; ++l) s += A[l + i * NX] * PA[l + j * NX];
+        for (int l = 0; l < NX; ++l) s += At[i + l * NX] * PA[l + j * NX];
         Pk[i + j * NX] = s;
       }
     memcpy(Mt, Mk, sizeof(Mt));
@@ -157,22 +166,48 @@ static int factorize(RMem *m, const int *act) {
       }
     memset(m->L[k], 0, sizeof(m->L[k]));
     if (chol(m->L[k], Mt, NU, NU)) return 1;
-    for (int j = 0; j < NX; ++j) {
-      double col[NU];
-      for (int i = 0; i < NU; ++i) col[i] = ak[i] ? 0.0 : Nk[i + j * NU];
-      chol_solve(m->L[k], col, NU, NU);
-      for (int i = 0; i < NU; ++i) Kk[i + j * NU] = col[i];
+    /* K = M^{-1} N (the fixed inputs' rows of N zero): chol_solve's operations on the NX
+     * columns at once (row-major Kr, contiguous across the columns) */
+    const double *Lk = m->L[k];
+    for (int i = 0; i < NU; ++i)
+      for (int j = 0; j < NX; ++j) Kr[i][j] = ak[i] ? 0.0 : Nk[i + j * NU];
+    for (int i = 0; i < NU; ++i) {
+      for (int l = 0; l < i; ++l)
+        for (int j = 0; j < NX; ++j) Kr[i][j] -= Lk[i + l * NU] * Kr[l][j];
+      for (int j = 0; j < NX; ++j) Kr[i][j] /= Lk[i + i * NU];
+    }
+    for (int i = NU - 1; i >= 0; --i) {
+      for (int l = i + 1; l < NU; ++l)
+        for (int j = 0; j < NX; ++j) Kr[i][j] -= Lk[l + i * NU] * Kr[l][j];
+      for (int j = 0; j < NX; ++j) Kr[i][j] /= Lk[i + i * NU];
     }
     for (int j = 0; j < NX; ++j)
+      for (int i = 0; i < NU; ++i) Kk[i + j * NU] = Kr[i][j];
+    for (int l = 0; l < NU; ++l) /* N' and K' for solve_vec */
+      for (int j = 0; j < NX; ++j) {
+        m->NKt[k][j + l * NX] = Nk[l + j * NU];
+        m->NKt[k][NX * NU + j + l * NX] = Kr[l][j];
+      }
+    /* P -= N' K over the free inputs (Nt: N' with the fixed inputs' columns zero), upper
+     * triangle, mirrored */
+    for (int l = 0; l < NU; ++l)
+      for (int i = 0; i < NX; ++i) Nt[i + l * NX] = ak[l] ? 0.0 : Nk[l + i * NU];
+    for (int j = 0; j < NX; ++j) {
+      double S[NX];
       for (int i = 0; i <= j; ++i) {
         double s = 0;
-        for (int l = 0; l < NU; ++l) s += (ak[l] ? 0.0 : Nk[l + i * NU]) * Kk[l + j * NU];
-        Pk[i + j * NX] -= s;
+        for (int l = 0; l < NU; ++l) s += Nt[i + l * NX] * Kr[l][j];
+        S[i] = s;
+      }
+      for (int i = 0; i <= j; ++i) {
+        Pk[i + j * NX] -= S[i];
         Pk[j + i * NX] = Pk[i + j * NX];
       }
+    }
     for (int i = 0; i < NX; ++i) Pk[i + i * NX] += m->reg;
-    for (int i = 0; i < NX * NX; ++i)
-      if (!isfinite(Pk[i])) return 1;
+    int bad = 0;
+    for (int i = 0; i < NX * NX; ++i) bad |= !(fabs(Pk[i]) <= DBL_MAX);
+    if (bad) return 1;
   }
   return 0;
 }
@@ -183,8 +218,8 @@ static void solve_vec(RMem *m, const int *act, int affine, double (*dx)[NX], dou
   const emsr_data *d = m->d;
   memcpy(m->p[NN], m->gqN, sizeof(double) * NX);
   for (int k = NN - 1; k >= 0; --k) {
-    const double *A = d->A + k * NX * NX, *B = d->B + k * NX * NU, *Pn = m->P[k + 1];
-    const double *pn = m->p[k + 1], *Mk = m->M[k], *Nk = m->Nx[k], *Kk = m->K[k];
+    const double *At = m->At[k], *Bt = m->Bt[k], *Pn = m->P[k + 1];
+    const double *pn = m->p[k + 1], *Mk = m->M[k], *Nt = m->NKt[k], *Kt = m->NKt[k] + NX * NU;
     const int *ak = act + k * NU;
     double t[NX], mm[NU], mt[NU], *kf = m->kff[k];
     for (int i = 0; i < NX; ++i) {
@@ -195,7 +230,7 @@ static void solve_vec(RMem *m, const int *act, int affine, double (*dx)[NX], dou
     }
     for (int i = 0; i < NU; ++i) {
       double s = m->gq[k][NX + i];
-      for (int l = 0; l < NX; ++l) s += B[l + i * NX] * t[l];
+      for (int l = 0; l < NX; ++l) s += Bt[i + l * NU] * t[l];
       mm[i] = s;
       m->m[k][i] = s;
     }
@@ -220,8 +255,8 @@ static void solve_vec(RMem *m, const int *act, int affine, double (*dx)[NX], dou
     }
     for (int j = 0; j < NX; ++j) {
       double s = m->gq[k][j];
-      for (int l = 0; l < NX; ++l) s += A[l + j * NX] * t[l];
-      for (int l = 0; l < NU; ++l) s += -Nk[l + j * NU] * kf[l] + Kk[l + j * NU] * Mk_m[l];
+      for (int l = 0; l < NX; ++l) s += At[j + l * NX] * t[l];
+      for (int l = 0; l < NU; ++l) s += -Nt[j + l * NX] * kf[l] + Kt[j + l * NX] * Mk_m[l];
       m->p[k][j] = s;
     }
   }
@@ -416,7 +451,10 @@ static double dual_grad(const RMem *m, int j, const double *lam) {
  * row that the free inputs cannot move, or multipliers without bound). */
 static int solve_dual(RMem *m, const int *act, double *lam, const emsr_opts *o, int *iters) {
   for (int j = 0; j < NC; ++j) {
-    if (!m->present[j]) lam[j] = 0;
+    if (!m->present[j]) { /* (most candidates: a short path) */
+      lam[j] = 0, m->st[j] = 0;
+      continue;
+    }
     if (lam[j] < 0 || !isfinite(lam[j])) lam[j] = 0;
     if (m->l2[j] == 0 && lam[j] > m->l1[j]) lam[j] = m->l1[j];
     if (lam[j] > 0 && !ensure_slot(m, act, j)) lam[j] = 0;
@@ -562,9 +600,9 @@ static double objective(const RMem *m, const emsr_sol *s) {
 }
 
 static int r_finite(const double *v, size_t n) {
-  for (size_t i = 0; i < n; ++i)
-    if (!isfinite(v[i])) return 0;
-  return 1;
+  int bad = 0; /* (no early exit: the compiler vectorises the scan; the data are finite) */
+  for (size_t i = 0; i < n; ++i) bad |= !(fabs(v[i]) <= DBL_MAX);
+  return !bad;
 }
 
 static int data_finite(const emsr_data *d) {
@@ -577,10 +615,10 @@ static int data_finite(const emsr_data *d) {
   const double *bs[] = {d->xlo, d->xhi, d->ulo, d->uhi, d->rlo, d->rhi, d->clo, d->chi};
   const size_t ns[] = {(NN + 1) * NX, (NN + 1) * NX, NN * NU, NN * NU, (NN + 1) * QR,
                        (NN + 1) * QR, QC, QC};
+  int bad = 0;
   for (int a = 0; a < 8; ++a)
-    for (size_t i = 0; i < ns[a]; ++i)
-      if (isnan(bs[a][i])) return 0;
-  return 1;
+    for (size_t i = 0; i < ns[a]; ++i) bad |= bs[a][i] != bs[a][i]; /* nan */
+  return !bad;
 }
 
 /* factorisation, base pass, dual, final pass for the present input active set */
