@@ -230,8 +230,6 @@ def _polish(P, q, A, b, neq, x, z) -> np.ndarray:
     the inequalities whose multiplier is positive held as equalities. Kept only if it is
     feasible and no worse; an IPM stops 1e-12 from the optimum in the objective, which leaves
     flat directions (Hessian ~ hess_reg) less accurate than that."""
-    import scipy.sparse.linalg as spla
-
     A = sp.csr_matrix(A)
     G, h = A[neq:], b[neq:]
     # active: a positive multiplier, or the side met to 1e-9 (weakly active sides are held as
@@ -242,12 +240,13 @@ def _polish(P, q, A, b, neq, x, z) -> np.ndarray:
     act = np.flatnonzero(near | (z[neq:] > 1e-8 * max(1.0, np.max(np.abs(z[neq:]), initial=0.0))))
     Ae = sp.vstack([A[:neq], G[act]]).tocsc()
     be = np.concatenate([b[:neq], h[act]])
-    K = sp.bmat([[sp.csc_matrix(P), Ae.T], [Ae, None]], format="csc")
+    # dense LU: SuperLU (spsolve) segfaulted on one of these KKT systems in CI; they are small
+    K = sp.bmat([[sp.csc_matrix(P), Ae.T], [Ae, None]], format="csc").toarray()
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # a singular K (dependent active rows): keep the IPM's
         try:
-            xp = spla.spsolve(K, np.concatenate([-q, be]))[: P.shape[0]]
-        except RuntimeError:  # SuperLU refuses an exactly singular K
+            xp = np.linalg.solve(K, np.concatenate([-q, be]))[: P.shape[0]]
+        except np.linalg.LinAlgError:  # an exactly singular K
             return x
     if not np.all(np.isfinite(xp)):
         return x
