@@ -126,3 +126,16 @@ battery:
 propulsion:
   v_ref_v: 14.8
   voltage_exponent: 1.0
+sensors:
+  rate_hz: 10.0
+  voltage_noise_v: 0.01
+  current_noise_a: 0.3
+  voltage_resolution_v: 0.0146
+  current_resolution_a: 0.029
+  voltage_bias_v: 0.0
+  current_bias_a: 0.0
+  latency_s: 0.02
+  latency_jitter_s: 0.005
+  dropout_probability: 0.0
+  dropout_mean_s: 0.5
+  seed: 0
