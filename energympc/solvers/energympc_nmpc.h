@@ -22,6 +22,7 @@
  *   ems_set_params(m, P);                 all runtime parameters at once, or the setters below
  *   ems_set_input_bounds(m, lo, hi); ems_set_limits(m, z_max, eps, reserve);
  *   ems_set_initial_input(m, u_hover);    input of the cold-start guess (and of the fallback)
+ *   ems_set_clock(m, ems_clock_monotonic_ms);   optional: timings in the info (ems_platform.c)
  *   every control period at time t:
  *     ems_set_reference(m, xref);  ems_prepare(m, t);     (preparation: before x is known)
  *     ems_set_state(m, x);         ems_feedback(m);       (feedback: x -> u0, one QP)
@@ -29,15 +30,17 @@
  *
  * Warm start: the previous plan shifted to the new time by the elapsed time (states linearly
  * interpolated between nodes, quaternion renormalised; inputs held), the input active set and
- * the ground multipliers shifted by round(elapsed / h) nodes. Cold start (no plan, after
- * ems_create or ems_reset): guess = measured state held, initial input on every interval;
- * Gauss-Newton SQP with a backtracking line search on the L1 merit function, at most
+ * the rows' multipliers (emsqp_shift_duals) shifted by round(elapsed / h) nodes; a plan older
+ * than the maximum age (ems_set_max_plan_age) is not shifted: the step is cold. Cold start (no
+ * plan, after ems_create or ems_reset, or a plan too old): guess = measured state held,
+ * initial input on every interval; Gauss-Newton SQP with a backtracking line search on the L1 merit function, at most
  * cold_iterations iterations (ems_set_options); EMS_MAX_ITER if it stops there, and the last
  * iterate (finite) is then stored as the plan, its first input returned and info.fly = 1 when
  * every QP of it converged; the same after a failed line search (EMS_LINE_SEARCH: the last
  * accepted iterate). A failed QP is never flown.
  *
- * On any other status than EMS_OK (and EMS_MAX_ITER of a cold start) the plan is not updated:
+ * On any other status than EMS_OK (and EMS_MAX_ITER or EMS_LINE_SEARCH of a cold start) the
+ * plan is not updated:
  * ems_get_u0 returns the previous plan's input for the current time (the initial input if there
  * is none or it is older than the maximum plan age), clipped to the input bounds, and
  * info.fly = 0. Status codes reach the caller unchanged. */
