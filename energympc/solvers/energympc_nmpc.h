@@ -33,8 +33,8 @@
  * the rows' multipliers (emsqp_shift_duals) shifted by round(elapsed / h) nodes; a plan older
  * than the maximum age (ems_set_max_plan_age) is not shifted: the step is cold. Cold start (no
  * plan, after ems_create or ems_reset, or a plan too old): guess = measured state held,
- * initial input on every interval; Gauss-Newton SQP with a backtracking line search on the L1 merit function, at most
- * cold_iterations iterations (ems_set_options); EMS_MAX_ITER if it stops there, and the last
+ * initial input on every interval; Gauss-Newton SQP with a backtracking line search on the L1
+ * merit function, at most cold_iterations iterations (ems_set_options); EMS_MAX_ITER if it stops there, and the last
  * iterate (finite) is then stored as the plan, its first input returned and info.fly = 1 when
  * every QP of it converged; the same after a failed line search (EMS_LINE_SEARCH: the last
  * accepted iterate). A failed QP is never flown.
