@@ -34,16 +34,15 @@
  * than the maximum age (ems_set_max_plan_age) is not shifted: the step is cold. Cold start (no
  * plan, after ems_create or ems_reset, or a plan too old): guess = measured state held,
  * initial input on every interval; Gauss-Newton SQP with a backtracking line search on the L1
- * merit function, at most cold_iterations iterations (ems_set_options); EMS_MAX_ITER if it stops there, and the last
- * iterate (finite) is then stored as the plan, its first input returned and info.fly = 1 when
- * every QP of it converged; the same after a failed line search (EMS_LINE_SEARCH: the last
- * accepted iterate). A failed QP is never flown.
+ * merit function, at most cold_iterations iterations (ems_set_options); EMS_MAX_ITER if it
+ * stops there, and the last iterate (finite) is then stored as the plan, its first input
+ * returned and info.fly = 1 when every QP of it converged; the same after a failed line search
+ * (EMS_LINE_SEARCH: the last accepted iterate). A failed QP is never flown.
  *
  * On any other status than EMS_OK (and EMS_MAX_ITER or EMS_LINE_SEARCH of a cold start) the
- * plan is not updated:
- * ems_get_u0 returns the previous plan's input for the current time (the initial input if there
- * is none or it is older than the maximum plan age), clipped to the input bounds, and
- * info.fly = 0. Status codes reach the caller unchanged. */
+ * plan is not updated: ems_get_u0 returns the previous plan's input for the current time (the
+ * initial input if there is none or it is older than the maximum plan age), clipped to the
+ * input bounds, and info.fly = 0. Status codes reach the caller unchanged. */
 #ifndef ENERGYMPC_NMPC_H
 #define ENERGYMPC_NMPC_H
 
