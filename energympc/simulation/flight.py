@@ -280,13 +280,16 @@ def host_timing(res, wall_s: float) -> dict:
     """The host's timings of a run, apart from its reproducible summary: the run's wall time
     [s] and the controller steps' measured wall times [ms] (median, p99, max)."""
     solve = np.array([s.get("solve_ms", np.nan) for s in res.steps], float)
-    solve = solve[np.isfinite(solve)]
-    out = {"wall_s": wall_s}
-    if solve.size:
-        out.update(solve_ms_median=float(np.median(solve)),
-                   solve_ms_p99=float(np.percentile(solve, 99)),
-                   solve_ms_max=float(np.max(solve)))  # fmt: skip
-    return out
+    return {"wall_s": wall_s, **_solve_ms_stats(solve)}
+
+
+def _solve_ms_stats(solve_ms: np.ndarray) -> dict:
+    """solve_ms_median / _p99 / _max of the finite entries (none when there is none)."""
+    v = solve_ms[np.isfinite(solve_ms)]
+    if not v.size:
+        return {}
+    return {"solve_ms_median": float(np.median(v)), "solve_ms_p99": float(np.percentile(v, 99)),
+            "solve_ms_max": float(np.max(v))}  # fmt: skip
 
 
 def compute_times_ms(res, clock: str = "model") -> np.ndarray:
@@ -314,14 +317,7 @@ def compute_times_ms(res, clock: str = "model") -> np.ndarray:
 def clock_metrics(res, clock: str = "model") -> dict:
     """``clock`` and the controller steps' computation times [ms] on it (median, p99, max of
     :func:`compute_times_ms`; none when no step has one)."""
-    solve = compute_times_ms(res, clock)
-    solve = solve[np.isfinite(solve)]
-    out = {"clock": clock}
-    if solve.size:
-        out.update(solve_ms_median=float(np.median(solve)),
-                   solve_ms_p99=float(np.percentile(solve, 99)),
-                   solve_ms_max=float(np.max(solve)))  # fmt: skip
-    return out
+    return {"clock": clock, **_solve_ms_stats(compute_times_ms(res, clock))}
 
 
 def split_host_timing(res, clock: str = "model") -> tuple[dict, dict]:
