@@ -357,6 +357,18 @@ static double row_norm2(const RMem *m, int j) {
 
 static int absent(double v) { return !(fabs(v) < EMS_NO_LIMIT); }
 
+/* the two sides (upper at j, lower at j + 1) of a stage or coupling row: presence, beta and,
+ * soft, the L1/L2 weights (hard: l1 = +INFINITY, or no L2 and l1 >= EMS_NO_LIMIT); 1 if a hard
+ * row's bounds cross */
+static int set_row(RMem *m, int j, double lo, double hi, double l1, double l2) {
+  int hard = !(l1 < INFINITY) || (!(l2 > 0) && !(l1 < EMS_NO_LIMIT));
+  if (!absent(hi)) m->present[j] = 1, m->beta[j] = hi;
+  if (!absent(lo)) m->present[j + 1] = 1, m->beta[j + 1] = -lo;
+  if (!hard)
+    for (int s = 0; s < 2; ++s) m->l1[j + s] = l1, m->l2[j + s] = l2 > 0 ? l2 : 0;
+  return hard && !absent(lo) && !absent(hi) && lo > hi;
+}
+
 /* beta, weights and presence of every candidate; EMSR_INFEASIBLE if a hard pair crosses */
 static int setup_rows(RMem *m) {
   const emsr_data *d = m->d;
@@ -371,25 +383,13 @@ static int setup_rows(RMem *m) {
     }
   for (int k = 0; k <= NN; ++k)
     for (int r = 0; r < QR; ++r) {
-      int q = k * QR + r, j = emsr_row_index(1, k, r, 0);
-      double lo = d->rlo[q], hi = d->rhi[q], a = d->rl1[q], b = d->rl2[q];
-      int hard = !(a < INFINITY) || (!(b > 0) && !(a < EMS_NO_LIMIT));
-      if (!absent(hi)) m->present[j] = 1, m->beta[j] = hi;
-      if (!absent(lo)) m->present[j + 1] = 1, m->beta[j + 1] = -lo;
-      if (!hard)
-        for (int s = 0; s < 2; ++s) m->l1[j + s] = a, m->l2[j + s] = b > 0 ? b : 0;
-      if (hard && !absent(lo) && !absent(hi) && lo > hi) return EMSR_INFEASIBLE;
+      int q = k * QR + r;
+      if (set_row(m, emsr_row_index(1, k, r, 0), d->rlo[q], d->rhi[q], d->rl1[q], d->rl2[q]))
+        return EMSR_INFEASIBLE;
     }
-  for (int c = 0; c < QC; ++c) {
-    int j = emsr_row_index(2, 0, c, 0);
-    double lo = d->clo[c], hi = d->chi[c], a = d->cl1[c], b = d->cl2[c];
-    int hard = !(a < INFINITY) || (!(b > 0) && !(a < EMS_NO_LIMIT));
-    if (!absent(hi)) m->present[j] = 1, m->beta[j] = hi;
-    if (!absent(lo)) m->present[j + 1] = 1, m->beta[j + 1] = -lo;
-    if (!hard)
-      for (int s = 0; s < 2; ++s) m->l1[j + s] = a, m->l2[j + s] = b > 0 ? b : 0;
-    if (hard && !absent(lo) && !absent(hi) && lo > hi) return EMSR_INFEASIBLE;
-  }
+  for (int c = 0; c < QC; ++c)
+    if (set_row(m, emsr_row_index(2, 0, c, 0), d->clo[c], d->chi[c], d->cl1[c], d->cl2[c]))
+      return EMSR_INFEASIBLE;
   return EMSR_OK;
 }
 
