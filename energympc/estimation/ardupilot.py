@@ -68,11 +68,9 @@ class ArduPilotEstimator:
         return innovation
 
     def update(self, t_s: float, voltage_v: float, current_a: float) -> Estimate:
-        reason = self.clock.check(t_s, voltage_v, current_a)
-        if reason:
-            if self._last is None:
-                return Estimate(t_s=t_s, soc_pct=math.nan, accepted=False, reason=reason)
-            return self._last.rejected(t_s, reason)
+        refused = self.clock.refuse(self._last, t_s, voltage_v, current_a)
+        if refused is not None:
+            return refused
         dt = t_s - self._t if self._last is not None else 0.0
         self.consumed_ah += self._held_a * dt / 3600.0
         e = self._resistance(dt, voltage_v, current_a)

@@ -113,6 +113,17 @@ class SampleClock:
             self.last_t_s = float(t_s)
         return reason
 
+    def refuse(self, last: Estimate | None, t_s: float, voltage_v: float,
+               current_a: float) -> Estimate | None:  # fmt: skip
+        """None when the sample is taken; else what an estimator returns for a rejected one:
+        its last estimate, marked (an empty one before the first)."""
+        reason = self.check(t_s, voltage_v, current_a)
+        if not reason:
+            return None
+        if last is None:
+            return Estimate(t_s=t_s, soc_pct=math.nan, accepted=False, reason=reason)
+        return last.rejected(t_s, reason)
+
 
 def run(estimator: BatteryEstimator, samples: pd.DataFrame) -> pd.DataFrame:
     """Feed ``samples`` (columns ``t_s`` [s], ``voltage_v`` [V], ``current_a`` [A], in arrival

@@ -129,11 +129,9 @@ class BatteryEKF:
 
     def update(self, t_s: float, voltage_v: float, current_a: float) -> Estimate:
         """Predict to ``t_s``, correct with the measured voltage [V] and current [A]."""
-        reason = self.clock.check(t_s, voltage_v, current_a)
-        if reason:
-            if self._last is None:
-                return Estimate(t_s=t_s, soc_pct=math.nan, accepted=False, reason=reason)
-            return self._last.rejected(t_s, reason)
+        refused = self.clock.refuse(self._last, t_s, voltage_v, current_a)
+        if refused is not None:
+            return refused
         if self.x is None:
             self._start(voltage_v, current_a)
             self._t = t_s

@@ -71,11 +71,9 @@ class Px4Estimator:
         return 100.0 * min(max((cell - self.v_empty) / (self.v_charged - self.v_empty), 0.0), 1.0)
 
     def update(self, t_s: float, voltage_v: float, current_a: float) -> Estimate:
-        reason = self.clock.check(t_s, voltage_v, current_a)
-        if reason:
-            if self._last is None:
-                return Estimate(t_s=t_s, soc_pct=math.nan, accepted=False, reason=reason)
-            return self._last.rejected(t_s, reason)
+        refused = self.clock.refuse(self._last, t_s, voltage_v, current_a)
+        if refused is not None:
+            return refused
         e = self._rls(voltage_v, current_a)
         soc_v = self.voltage_soc_pct(voltage_v, current_a)
         if self.soc_pct is None:
