@@ -111,7 +111,7 @@ def test_too_small_capacity_refuses_the_validation(tmp_path, capsys):
             "--method", "knots", "--validate-fraction", "0.5", "--json"]  # fmt: skip
     assert main(argv) == 0
     d = json.loads(capsys.readouterr().out)
-    assert d["validation"] == "refused" and "0-100 %" in d["validation_reason"]
+    assert d["validation"] == "refused" and "0-100 %" in d["validation_refused"]
     assert d["validation_rmse_mv_per_cell"] is None
 
 

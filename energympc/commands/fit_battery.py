@@ -57,7 +57,8 @@ def add_arguments(p):
         help="knots: free OCV knots over the fitted band, initial SOC from the first rest; "
         "map: the prior OCV mapped affinely, initial SOC, capacity, initial RC state and "
         "current-voltage delay fitted with priors (energympc/identification/battery_map.py); "
-        "auto (default): the one that predicts best inside the fitting part",
+        "auto (default): chosen by validation inside the fitting part (the simplest within one "
+        "standard error of the best; energympc/identification/battery_options.py)",
     )
     p.add_argument(
         "--validate-fraction",

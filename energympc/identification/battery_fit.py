@@ -48,7 +48,15 @@ from .battery_input import (
     split_index,
 )
 from .battery_knots import KnotsModel, fit_knots
-from .battery_map import fit_map, map_intervals, map_ocv_note, map_warnings
+from .battery_map import (
+    NO_REST_SOC0_STARTS_PCT,
+    SIGMA_SOC0_NO_REST_PCT,
+    SIGMA_SOC0_PCT,
+    fit_map,
+    map_intervals,
+    map_ocv_note,
+    map_warnings,
+)
 from .battery_prefit import R_BOUNDS_OHM, TAU_BOUNDS_S, Prefit, prefit
 from .battery_validate import Prediction, predict
 
@@ -104,8 +112,7 @@ class BatteryFit:
         if self.validate_fraction is not None:
             # a refused prediction is no figure (battery_validate.refusal): null, with the reason
             d["validation"] = "refused" if self.validation_refused else "accepted"
-            if self.validation_refused:
-                d["validation_reason"] = self.validation_refused
+            d["validation_refused"] = self.validation_refused  # the reason, or None
             d["validation_rmse_mv_per_cell"] = (
                 None if self.validation_refused else self.validation_rmse_mv_per_cell
             )
@@ -131,6 +138,11 @@ class BatteryFit:
             d["validation_rmse_mv_per_cell_by_load"] = self.validation_parts
             # ... and by 10 % SOC band of the model's SOC ("lo-hi": RMSE, samples)
             d["validation_rmse_mv_per_cell_by_soc"] = self.validation_by_soc
+            # the model's SOC over each part: how far the prediction extrapolates the fit
+            d["validation_soc_pct"] = {
+                part: [float(x.min()), float(x.max())]
+                for part, x in self.data.groupby("part")["soc_pct"]
+            }
         d["method"] = self.method
         d["delay_s"] = self.delay_s
         d["from_log"] = dict(self.from_log)
@@ -383,7 +395,13 @@ def _fit_by_map(
         r_bounds=R_BOUNDS_OHM,
         fit_delay=fit_delay,
         t_coarse=None if len(coarse) == len(work) else columns(coarse),
+        # no rest anywhere: SOC0 from a loaded voltage, a loose prior and several starts
+        soc0_sigma_pct=SIGMA_SOC0_PCT if pre.has_rest else SIGMA_SOC0_NO_REST_PCT,
+        soc0_starts=() if pre.has_rest else NO_REST_SOC0_STARTS_PCT,
     )
+    if not pre.has_rest:
+        starts = ", ".join(f"{x:g}" for x in NO_REST_SOC0_STARTS_PCT)
+        warnings.append(f"the initial-SOC fit also started from {starts} % (no rest in the log)")
     warnings += map_warnings(res)
     # Q is a parameter of the MAP fit (with its prior)
     return _Fitted(

@@ -28,6 +28,8 @@ Priors (documented assumptions, not fitted to any log):
   the pack's own v_max_cell_v);
 - b ~ logN(0, 0.3); Q ~ logN(Q_nominal, 0.1) (``capacity_sigma``, wider with --fit-capacity);
 - s0 ~ N(SOC of the first rest through the prior curve shifted to the full-charge voltage, 15 %);
+  a log with no rest: N(its first seconds sag-corrected with the prior R0, 40 %), and the fit
+  starts from that and from 25, 50, 75 and 100 % (the lowest first-pass cost goes on);
 - v_i0 ~ N(0, 10 mV) when the log starts at rest, else N(R_i I(0) / n_p, R_i I(0) / n_p);
 - d ~ N(0, 0.25 s), bounded to +-0.5 s;
 - delta_k ~ N(0, 20 mV), second differences ~ N(0, 10 mV).
@@ -46,6 +48,10 @@ KNOT_SOC_PCT = 10.0
 SIGMA_FULL_V = 0.03
 SIGMA_LOG_B = 0.05  # tight: on a narrow band b trades off against the slow RC pair
 SIGMA_SOC0_PCT = 15.0
+# no rest in the log: the guess is a loaded voltage sag-corrected with the prior R0 only; the RC
+# sag of a flying pack (~0.1 V per cell) is ~30 % SOC on a LiPo's flat middle
+SIGMA_SOC0_NO_REST_PCT = 40.0
+NO_REST_SOC0_STARTS_PCT = (25.0, 50.0, 75.0, 100.0)
 SIGMA_VRC_REST_V = 0.01
 SIGMA_DELAY_S = 0.25
 MAX_DELAY_S = 0.5
@@ -142,41 +148,45 @@ def fit_map(
     r_bounds,
     fit_delay: bool = True,
     t_coarse=None,
+    soc0_sigma_pct: float = SIGMA_SOC0_PCT,
+    soc0_starts=(),
 ) -> MapResult:
     """Fit of the module docstring's model to (t, i, v) (pack current [A], pack voltage [V]);
-    ``t_coarse`` (t, i, v) of a binned copy: a first pass there finds the basin cheaply."""
+    ``t_coarse`` (t, i, v) of a binned copy: a first pass there finds the basin cheaply.
+    ``soc0_starts`` [%]: further initial SOCs to start from (a log with no rest: the guess
+    from a loaded voltage can be tens of % off); each gets a first pass, the lowest cost goes
+    on. The prior of s0 stays N(``soc0_guess``, ``soc0_sigma_pct``)."""
     from scipy.optimize import least_squares
 
     t = np.asarray(t, float)
     i = np.asarray(i, float)
     v = np.asarray(v, float)
     q_pack0 = capacity_ah * n_parallel
-    knots = _knots(t, i, soc0_guess, q_pack0)
-    m = _MapModel(
-        prior,
-        n_series,
-        n_parallel,
-        n_rc,
-        fit_delay,
-        knots,
-        soc0_guess,
-        q_pack0,
-        capacity_sigma,
-        starts_rested,
-        float(i[0]),
-    )
-    x0, lb, ub = m.start(r0_init, tau_bounds, r_bounds, q_total_ah)
+    first = t_coarse if t_coarse is not None else (t, i, v)
+    best = None
+    for s_start in (soc0_guess, *soc0_starts):
+        knots = _knots(t, i, s_start, q_pack0)
+        m = _MapModel(
+            prior, n_series, n_parallel, n_rc, fit_delay, knots, s_start, q_pack0,
+            capacity_sigma, starts_rested, float(i[0]), soc0_sigma_pct, soc0_guess,
+        )  # fmt: skip
+        x0, lb, ub = m.start(r0_init, tau_bounds, r_bounds, q_total_ah)
 
-    def opts(n_data):
-        return dict(bounds=(lb, ub), method="trf", loss=_data_loss(n_data), f_scale=1.0, **LSQ)
+        def opts(n_data, lb=lb, ub=ub):
+            return dict(bounds=(lb, ub), method="trf", loss=_data_loss(n_data), f_scale=1.0, **LSQ)
 
-    if t_coarse is not None:
-        tc, ic, vc = t_coarse
-        pre = least_squares(m.residuals_on(tc, ic, vc), x0, **{**opts(len(tc)), "max_nfev": 100})
-        x0 = np.clip(pre.x, np.array(lb) + 1e-9, np.array(ub) - 1e-9)
+        if t_coarse is None and not soc0_starts:
+            cand = (0.0, m, x0, opts)  # one start, no coarse log: straight to the full pass
+        else:
+            pre = least_squares(m.residuals_on(*first), x0, **{**opts(len(first[0])),
+                                                                "max_nfev": 100})  # fmt: skip
+            cand = (pre.cost, m, np.clip(pre.x, np.array(lb) + 1e-9, np.array(ub) - 1e-9), opts)
+        if best is None or cand[0] < best[0]:
+            best = cand
+    _, m, x0, opts = best
     sol = least_squares(m.residuals_on(t, i, v), x0, **opts(t.size))
     bp, s0, vrc0, d = m.unpack(sol.x)
-    return MapResult(bp, s0, vrc0, d, sol.x, m.names, sol, knots, t.size)
+    return MapResult(bp, s0, vrc0, d, sol.x, m.names, sol, m.knots, t.size)
 
 
 def _knots(t, i, soc0_guess: float, q_pack0: float) -> np.ndarray:
@@ -209,6 +219,8 @@ class _MapModel:
     capacity_sigma: float
     starts_rested: bool
     i0: float  # first current [A]: the RC pairs' prior when the log starts loaded
+    soc0_sigma_pct: float = SIGMA_SOC0_PCT  # prior of s0: N(soc0_mean, soc0_sigma_pct)
+    soc0_mean: float | None = None  # None: soc0_guess (the start is also the prior mean)
 
     def __post_init__(self):
         self.soc_tab = np.asarray(self.prior.ocv_soc_pct, float)
@@ -257,6 +269,9 @@ class _MapModel:
         self.ix = {n: k for k, n in enumerate(names)}
         return np.clip(np.array(x0), np.array(lb) + 1e-9, np.array(ub) - 1e-9), lb, ub
 
+    def _soc0_mean(self) -> float:
+        return self.soc0_guess if self.soc0_mean is None else self.soc0_mean
+
     def _deltas(self, x):
         return np.array([x[self.ix[f"delta_{k}"]] for k in range(self.knots.size)])
 
@@ -291,7 +306,7 @@ class _MapModel:
             (float(np.interp(100.0, self.soc_tab, bp.ocv_cell_v)) - self.prior.v_max_cell_v)
             / SIGMA_FULL_V,
             x[ix["log_b"]] / SIGMA_LOG_B,
-            (x[ix["soc0_pct"]] - self.soc0_guess) / SIGMA_SOC0_PCT,
+            (x[ix["soc0_pct"]] - self._soc0_mean()) / self.soc0_sigma_pct,
             (x[ix["log_q"]] - math.log(self.q_pack0)) / self.capacity_sigma,
         ]
         vrc = np.array([x[ix[f"v_rc{j + 1}_0"]] for j in range(n_rc)])

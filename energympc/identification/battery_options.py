@@ -16,9 +16,21 @@ voltage.
 
 Model choice (``n_rc`` / ``method`` None): every candidate, 1 or 2 RC pairs x the knots or the
 MAP method, is fitted on the first 1 - F of the *fitting part* and predicts the rest of that part
-from its current (F the --validate-fraction, else ``INNER_FRACTION``); the lowest RMSE of that
-inner prediction wins (refused predictions rank last; candidates that cannot fit, e.g. knots on
-a log with no rest, are skipped). The held-out validation part is never seen by the choice.
+from its current (F the --validate-fraction, else ``INNER_FRACTION``). The held-out validation
+part is never seen by the choice. Candidates that cannot fit (e.g. knots on a log with no rest)
+are skipped; refused predictions (battery_validate.refusal) rank after every accepted one.
+Among the rest, the one-standard-error rule (Hastie, Tibshirani & Friedman, The Elements of
+Statistical Learning, 2nd ed., sec. 7.10): with e_c,k the inner prediction error of candidate c
+[mV per cell] and b the lowest-MSE candidate,
+
+    D_c = mean_k(e_c,k^2 - e_b,k^2),   SE(D_c) = sd(block means of D_c) / sqrt(B)
+
+over ``INNER_BLOCKS`` = B contiguous blocks (a prediction's errors are correlated in time: blocks,
+not samples, are the independent units); the candidates with D_c <= SE(D_c) cannot be told apart
+from the best by the data, and of those the simplest wins: fewer RC pairs, then the MAP method
+before knots (its OCV shape correction is penalised by a prior, the knots' is free: fewer free
+parameters, and outside the band the data cover it keeps the prior's shape mapped rather than
+offset), then the lower inner RMSE.
 """
 
 from __future__ import annotations
@@ -26,11 +38,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ..errors import InputError
 from .battery_input import clean_log, split_index
 
 INNER_FRACTION = 0.3  # the share of the fitting part the choice predicts (no --validate-fraction)
+INNER_BLOCKS = 10  # contiguous blocks of the inner prediction for the standard error
 CANDIDATES = ((1, "knots"), (2, "knots"), (1, "map"), (2, "map"))
+SIMPLER_METHOD = ("map", "knots")  # at equal RC pairs (module docstring: free parameters)
 
 
 @dataclass
@@ -107,7 +123,7 @@ def choose_model(df, *, n_rc, method, validate_fraction, src, **fit_kw) -> tuple
     inner = d.iloc[:k_split].reset_index(drop=True)
     # the same proportion as the held-out test asks for: extrapolate as far, relative to the data
     f_in = validate_fraction or INNER_FRACTION
-    rows = []
+    rows, errors = [], {}
     for r, m in cands:
         row = {"rc": r, "method": m}
         try:
@@ -119,19 +135,74 @@ def choose_model(df, *, n_rc, method, validate_fraction, src, **fit_kw) -> tuple
             row["inner_validation_rmse_mv_per_cell"] = f.validation_rmse_mv_per_cell
             if f.validation_refused:
                 row["refused"] = f.validation_refused
+            pred = f.data[f.data.part == "validate"]
+            errors[(r, m)] = 1e3 * (pred.predicted_v - pred.voltage_v).to_numpy() / f.n_series
         rows.append(row)
     ok = [x for x in rows if "skipped" not in x]
     if not ok:
         raise InputError(f"{src}: no model could be fitted: {rows[0]['skipped']}")
-    best = min(ok, key=lambda x: ("refused" in x, x["inner_validation_rmse_mv_per_cell"]))
+    best, rule = one_se_choice(ok, errors)
     report = {
         "rc": best["rc"],
         "method": best["method"],
-        "by": f"validation inside the fitting part: fitted on its first "
-        f"{100 * (1 - f_in):.0f} %, the lowest RMSE predicting the rest",
+        "by": f"validation inside the fitting part (fitted on its first {100 * (1 - f_in):.0f} "
+        f"%, predicting the rest): {rule}",
         "candidates": rows,
     }
     return best["rc"], best["method"], report
+
+
+def one_se_choice(rows: list[dict], errors: dict) -> tuple[dict, str]:
+    """(chosen row, why) of the module docstring's one-standard-error rule; ``rows`` carry
+    rc, method, inner_validation_rmse_mv_per_cell[, refused], ``errors[(rc, method)]`` the
+    inner prediction errors [mV per cell]. Adds the MSE excess over the best and its standard
+    error to each row."""
+    accepted = [x for x in rows if "refused" not in x]
+    pool = accepted or rows  # every prediction refused: the least bad, said so
+
+    def key(x):
+        return (x["rc"], x["method"])
+
+    best = min(pool, key=lambda x: x["inner_validation_rmse_mv_per_cell"])
+    e_b = errors[key(best)]
+    tied = []
+    for x in pool:
+        dsq = errors[key(x)] ** 2 - e_b**2
+        excess, se = float(np.mean(dsq)), _block_se(dsq)
+        x["mse_above_best_mv2_per_cell2"] = excess
+        x["mse_above_best_se_mv2_per_cell2"] = se
+        x["within_one_se"] = excess <= se
+        if x["within_one_se"]:
+            tied.append(x)
+    pick = min(
+        tied,
+        key=lambda x: (x["rc"], SIMPLER_METHOD.index(x["method"]),
+                       x["inner_validation_rmse_mv_per_cell"]),
+    )  # fmt: skip
+    name = f"{best['rc']} RC {best['method']}"
+    if pick is best:
+        why = f"{name} predicts best" + (
+            f", the simplest of {len(tied)} within one standard error" if len(tied) > 1 else ""
+        )
+    else:
+        why = (
+            f"{pick['rc']} RC {pick['method']}, the simplest within one standard error of the "
+            f"best ({name})"
+        )
+    if not accepted:
+        why += "; every candidate's prediction was refused"
+    return pick, why
+
+
+def _block_se(x) -> float:
+    """Standard error of mean(x) from the means of INNER_BLOCKS contiguous blocks (0 when x is
+    too short for two blocks of two samples)."""
+    n_blocks = min(INNER_BLOCKS, len(x) // 2)
+    if n_blocks < 2:
+        return 0.0
+    edges = np.linspace(0, len(x), n_blocks + 1).astype(int)
+    means = np.array([np.mean(x[a:b]) for a, b in zip(edges[:-1], edges[1:], strict=True)])
+    return float(np.std(means, ddof=1) / math.sqrt(n_blocks))
 
 
 def fit_with_defaults(

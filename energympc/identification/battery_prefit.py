@@ -80,6 +80,7 @@ class Prefit:
     r0_prefit_ohm: float | None
     n_steps: int
     r0_init_ohm: float
+    has_rest: bool = True  # a rest anywhere in the fitting part (else SOC0 from a loaded start)
 
 
 def prefit(
@@ -102,16 +103,28 @@ def prefit(
     soc0, soc0_full, rest_start = _initial_soc(
         t_f, i_f, v_f, prior, n_series, n_parallel, q_pack, thr, source, warnings, allow_no_rest
     )
+    # without a rest SOC0 is a rough start the fit moves: no warning on the band it implies
     lo, hi, knots, corr_name = _ocv_layout(
-        t_f, i_f, soc0, q_pack, np.asarray(prior.ocv_soc_pct, float), fit_capacity, warnings
-    )
+        t_f, i_f, soc0, q_pack, np.asarray(prior.ocv_soc_pct, float), fit_capacity,
+        warnings if rest_start >= 0 else [],
+    )  # fmt: skip
     r0_lin, n_steps = r0_prefit(t_f, v_f, i_f, n_series, n_parallel)
     r0_init = r0_lin if r0_lin is not None else float(prior.r0_ohm)
     if r0_lin is None:
         warnings.append("no current step in the log: R0 starts from the prior")
     r0_init = float(np.clip(r0_init, 2 * R_BOUNDS_OHM[0], 0.5 * R_BOUNDS_OHM[1]))
     return Prefit(
-        thr, soc0, soc0_full, rest_start == 0, (lo, hi), knots, corr_name, r0_lin, n_steps, r0_init
+        thr,
+        soc0,
+        soc0_full,
+        rest_start == 0,
+        (lo, hi),
+        knots,
+        corr_name,
+        r0_lin,
+        n_steps,
+        r0_init,
+        has_rest=rest_start >= 0,
     )
 
 

@@ -70,7 +70,12 @@ def _candidate(c: dict) -> str:
     if "skipped" in c:
         return f"{name} skipped"
     rmse = f"{name} {c['inner_validation_rmse_mv_per_cell']:.1f} mV/cell"
-    return rmse + (" (refused)" if "refused" in c else "")
+    if "refused" in c:
+        return rmse + " (refused)"
+    excess, se = c.get("mse_above_best_mv2_per_cell2"), c.get("mse_above_best_se_mv2_per_cell2")
+    if excess is not None and excess > 0:  # the best itself has no excess
+        rmse += f" (MSE +{excess:.0f} +- {se:.0f} mV^2 over the best)"
+    return rmse
 
 
 def write_battery_report(fit: BatteryFit, out_dir: str | Path) -> list[Path]:
