@@ -442,16 +442,45 @@ def versions() -> dict:
     }
 
 
+class _Lines:
+    """Request lines from stdin; while ``spin`` is set, waited for by polling (a busy wait),
+    not by blocking: the parent's timed replay keeps both processes awake, each on its own core,
+    because on this kind of machine a process that blocks, even for 0.7 ms, starts its next step
+    with cold caches (the parent's ``spin`` request; the parent polls its side the same way)."""
+
+    def __init__(self):
+        self.fd, self.buf, self.spin = sys.stdin.fileno(), b"", False
+
+    def __iter__(self):
+        import select
+
+        while True:
+            while b"\n" not in self.buf:
+                if self.spin:
+                    while not select.select([self.fd], [], [], 0)[0]:
+                        pass
+                chunk = os.read(self.fd, 1 << 16)
+                if not chunk:
+                    return
+                self.buf += chunk
+            line, self.buf = self.buf.split(b"\n", 1)
+            yield line.decode()
+
+
 def serve(cache: Path, compile_flags: str) -> int:
     _redirect_stdout()
     case = None
-    for line in sys.stdin:
+    lines = _Lines()
+    for line in lines:
         if not line.strip():
             continue
         req = json.loads(line)
         cmd = req.get("cmd")
         try:
-            if cmd == "init":
+            if cmd == "spin":
+                lines.spin = bool(req.get("on"))
+                _reply({"ok": True})
+            elif cmd == "init":
                 t0 = time.perf_counter()
                 paths = _setup_environment()
                 configs = req.get("configs") or [{"name": "pc-hpipm-n-balance", **SQP_QP}]

@@ -21,6 +21,7 @@ import glob
 import hashlib
 import json
 import os
+import select
 import shutil
 import subprocess
 import sys
@@ -183,7 +184,7 @@ class AcadosPeer:
                  configs: list[dict] | None = None):  # fmt: skip
         """``configs``: the QP configurations to build an SQP-RTI solver for
         (:func:`sweep_configs`; default its quick set)."""
-        self.cfg = cfg
+        self.cfg, self.spinning = cfg, False
         script = find_script()  # before the environment: a missing script is one line, at once
         py = python or ensure_venv()
         root = peers_dir()
@@ -232,6 +233,10 @@ class AcadosPeer:
         try:
             self.proc.stdin.write(json.dumps({"cmd": cmd, **kw}) + "\n")
             self.proc.stdin.flush()
+            if self.spinning:  # a busy wait: this process stays awake (:meth:`spin`)
+                fd = self.proc.stdout.fileno()
+                while not select.select([fd], [], [], 0)[0]:
+                    pass
             line = self.proc.stdout.readline()
         except (BrokenPipeError, OSError):
             line = ""
@@ -247,6 +252,13 @@ class AcadosPeer:
             raise PeerBuildError(f"acados peer: '{cmd}' failed: {r.get('error')} "
                                  f"(log: {self.log_path})")  # fmt: skip
         return r
+
+    def spin(self, on: bool) -> None:
+        """Both sides wait for each other by polling, not blocking (the timed replay of
+        :mod:`.peers`): on this kind of machine a process that blocks, even for the 0.7 ms of
+        the other's step, starts its next step with cold caches."""
+        self.request("spin", on=bool(on))
+        self.spinning = bool(on)
 
     def solve(self, x0, P, X, U) -> dict:
         """Converged SQP from the guess (X (N+1, 14), U (N, 4))."""

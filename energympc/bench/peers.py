@@ -107,16 +107,24 @@ def run_peer_bench(cfg, params, x0, reference, duration_s: float = 3.0, passes: 
     own = peer is None
     t_start = time.perf_counter()
     peer = peer or AcadosPeer(cfg, configs=sweep_configs(cfg.nodes, quick=quick))
+    own_cpus = _affinity(0)
     try:
+        placement = _place(peer)
         aco = AcadosController(peer, cfg, params)
         first = _first_ocp(cfg, params, x0, reference, peer, aco)
         loops = _closed_loops(cfg, params, x0, reference, duration_s, peer, aco, first["emb"],
                               converged_stride)  # fmt: skip
-        sweep = _sweep(cfg, params, x0, reference, duration_s, peer, aco, loops, sweep_passes)
+        sweep = _sweep(cfg, params, x0, reference, duration_s, peer, aco, loops, sweep_passes,
+                       spin=placement is not None)  # fmt: skip
         loops["sim_a"] = sweep["sims"][sweep["acados"]["fastest"]]
+        fastest = sweep["acados"]["fastest"]
         replay = _replay(loops["rti"], peer, aco, loops["rec"].states, reference, cfg, passes,
-                         sweep["acados"]["fastest"])  # fmt: skip
+                         fastest, spin=placement is not None)  # fmt: skip
+        _restore(peer, own_cpus)  # the same replay as the OS places it, blocking waits
+        blocking = _timing_figures(_replay(loops["rti"], peer, aco, loops["rec"].states,
+                                           reference, cfg, passes, fastest))  # fmt: skip
     finally:
+        _restore(peer, own_cpus)
         if own:
             peer.close()
     timing = _timing_figures(replay)
@@ -126,6 +134,7 @@ def run_peer_bench(cfg, params, x0, reference, duration_s: float = 3.0, passes: 
         "rti_steps_timed": len(replay["e_ms"]), "passes": passes,
         **timing,
         "ratio_vs_fastest": timing["ratio"],
+        "placement": _placement_record(placement, blocking),
         "acados": {**sweep["acados"], "sweep": _sweep_design(peer, quick, sweep_passes)},
         "energympc_compile_flags": " ".join(_energympc_flags()),
         **_agreement_figures(first, loops["along"]),
@@ -184,15 +193,76 @@ def _closed_loops(cfg, params, x0, reference, duration_s, peer, aco, emb, stride
     return {"rti": rti, "rec": rec, "sim_e": sim_e, "along": along}
 
 
-def _sweep(cfg, params, x0, reference, duration_s, peer, aco, loops, passes) -> dict:
+def _sweep(cfg, params, x0, reference, duration_s, peer, aco, loops, passes,
+           spin: bool = False) -> dict:  # fmt: skip
     """3. Every acados configuration's closed loop and round-robin timing; the fastest within
     1 % of energympc's closed-loop cost (:mod:`.peer_sweep`)."""
     from ..simulation.cost import closed_loop_cost
 
     sims = sweep_closed_loops(cfg, params, x0, reference, duration_s, peer)
-    rep = sweep_replay(loops["rti"], peer, aco, loops["rec"].states, reference, cfg, passes)
+    peer.spin(spin)  # as in the head-to-head replay (:func:`_place`)
+    try:
+        rep = sweep_replay(loops["rti"], peer, aco, loops["rec"].states, reference, cfg, passes)
+    finally:
+        peer.spin(False)
     cost_e = closed_loop_cost(loops["sim_e"].df, reference, cfg)
     return {"sims": sims, "acados": sweep_figures(peer, rep, sims, cost_e, reference, cfg)}
+
+
+def _affinity(pid: int) -> set | None:
+    try:
+        return os.sched_getaffinity(pid)
+    except (AttributeError, OSError):  # not Linux, or the process is gone
+        return None
+
+
+def _place(peer) -> dict | None:
+    """Pins this process and acados's worker each on a core of its own, for the headline replay
+    (both then wait for the other by polling: :meth:`.acados.AcadosPeer.spin`). On this kind of
+    machine a process that blocks, even for the 0.7 ms of the other's step, starts its next step
+    with cold caches: energympc's step, called from Python, measured 0.44 ms back to back,
+    0.76 ms after a 0.7 ms sleep and 1.29 ms after 19 ms. Interleaved with blocking waits, acados
+    always waits ~0.7 ms before its step and energympc 0 or ~3 ms before its own, alternately;
+    awake and apart, each runs as a controller does on a flight computer that keeps its core
+    (isolcpus, cpu_dma_latency). None when fewer than two CPUs are allowed or the platform
+    cannot pin."""
+    cpus = sorted(_affinity(0) or ())
+    pid = getattr(getattr(peer, "proc", None), "pid", None)
+    if len(cpus) < 2 or pid is None:
+        return None
+    try:
+        os.sched_setaffinity(0, {cpus[0]})
+        os.sched_setaffinity(pid, {cpus[1]})
+    except OSError:
+        return None
+    return {"energympc_cpu": cpus[0], "acados_cpu": cpus[1]}
+
+
+def _restore(peer, cpus: set | None) -> None:
+    if cpus is None:
+        return
+    for pid in (0, getattr(getattr(peer, "proc", None), "pid", None)):
+        if pid is not None:
+            try:
+                os.sched_setaffinity(pid, cpus)
+            except OSError:  # the worker has exited
+                pass
+
+
+def _placement_record(placement: dict | None, blocking: dict) -> dict:
+    """Where the two ran (:func:`_place`), and the same replay's figures as the OS places the
+    two processes, each blocking while the other runs (``blocking``)."""
+    keys = ("energympc_rti_ms_median", "acados_rti_ms_median", "ratio",
+            "energympc_rti_c_ms_median", "acados_rti_c_ms_median", "ratio_c", "ratio_cpu",
+            "rti_ms_median_by_order")  # fmt: skip
+    rec = {"blocking_os_placed": {k: blocking[k] for k in keys}}
+    if placement is None:
+        return {"pinned": False, "why": "fewer than two CPUs allowed, or pinning unsupported: "
+                                        "the OS placed both processes", **rec}  # fmt: skip
+    return {"pinned": True, "awake": True, **placement,
+            "headline": "each on its own core, both polling while the other runs (awake); "
+                        "the same replay with blocking waits, placed by the OS, below",
+            **rec}  # fmt: skip
 
 
 def _sweep_design(peer, quick: bool, passes: int) -> dict:
@@ -216,12 +286,22 @@ def _energympc_flags() -> tuple[str, ...]:
     return LIBRARY_FLAGS
 
 
-def _replay(rti, peer, aco, states, reference, cfg, passes: int, config=None) -> dict:
+def _replay(rti, peer, aco, states, reference, cfg, passes: int, config=None,
+            spin: bool = False) -> dict:  # fmt: skip
     """4. The recorded state sequence replayed to energympc's RTI and acados's configuration
     ``config``, interleaved step by step (the one that goes first alternates), ``passes``
     times; per timed step: wall, C-only and thread CPU times [ms] of both, who went first, and
     the controls' largest difference."""
     rep = {k: [] for k in ("e_ms", "e_c", "e_cpu", "a_ms", "a_c", "a_cpu", "du", "e_first")}
+    peer.spin(spin)  # ``spin``: both wait for each other by polling (:func:`_place`)
+    try:
+        _replay_passes(rep, rti, peer, aco, states, reference, cfg, passes, config)
+    finally:
+        peer.spin(False)
+    return rep
+
+
+def _replay_passes(rep, rti, peer, aco, states, reference, cfg, passes, config) -> None:
     for p in range(passes):
         rti.reset(None)
         peer.reset(config)
@@ -253,7 +333,6 @@ def _replay(rti, peer, aco, states, reference, cfg, passes: int, config=None) ->
             rep["a_cpu"].append(res["a"]["cpu_ms"])
             rep["du"].append(float(np.max(np.abs(u - np.clip(res["a"]["u"], cfg.u_lower,
                                                              cfg.u_upper)))))  # fmt: skip
-    return rep
 
 
 def _timing_figures(rep: dict) -> dict:
@@ -383,6 +462,7 @@ def format_peer_table(r: dict) -> str:
         f"ratio energympc / acados's fastest (RTI median, wall): {r['ratio_vs_fastest']:.3f} "
         f"(target <= {r['target_ratio']}); thread CPU time: {r['ratio_cpu']:.3f}; C part only: "
         f"{r['ratio_c']:.3f}; energympc built with {r['energympc_compile_flags']}",
+        _format_placement(r["placement"]),
         f"converged first control, both started from energympc's RTI plan at "
         f"{r['converged_along_loop']['states']} states of the closed loop: max |du0| = "
         f"{r['converged_along_loop']['u0_max_abs_diff_max']:.1e} (must be <= 1e-4), median "
@@ -413,3 +493,14 @@ def format_peer_table(r: dict) -> str:
         + f" (2 cores); wall {r['wall_s']:.1f} s",
     ]
     return "\n".join(out)
+
+
+def _format_placement(pl: dict) -> str:
+    b = pl["blocking_os_placed"]
+    where = (f"pinned and awake: energympc on CPU {pl['energympc_cpu']}, acados on CPU "
+             f"{pl['acados_cpu']}" if pl["pinned"] else f"not pinned: {pl['why']}")  # fmt: skip
+    return (
+        f"{where}; the same replay with blocking waits, placed by the OS: "
+        f"{b['energympc_rti_ms_median']:.3f} vs {b['acados_rti_ms_median']:.3f} ms, ratio "
+        f"{b['ratio']:.3f} (C part {b['ratio_c']:.3f})"
+    )
