@@ -85,6 +85,19 @@ def add_initial_soc_argument(p) -> None:
     )
 
 
+def add_battery_estimate_argument(p, default: str | None = "ekf") -> None:
+    """``--battery-estimate``: what the controller reads for SOC and the RC voltages
+    (:mod:`energympc.simulation.battery_estimate`); ``default`` None: the caller's."""
+    from ..simulation.battery_estimate import DEFAULT_KIND, KINDS
+
+    p.add_argument(
+        "--battery-estimate", choices=KINDS, default=default,
+        help="the battery state the controller flies on: an estimator on the simulated power "
+        "module's voltage and current samples (ekf: the pack-model EKF; px4, ardupilot: the "
+        f"flight stacks' methods) or the simulator's truth (default: {DEFAULT_KIND})",
+    )  # fmt: skip
+
+
 def add_clock_arguments(p, *, fixed: bool = True) -> None:
     """--clock (the supervisor's deadline clock, default the reproducible model), --compute-ms
     (``fixed``: a fixed modelled NMPC step time) and --host-timing (the host's timings in the

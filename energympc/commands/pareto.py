@@ -16,7 +16,13 @@ import math
 import sys
 
 from ..errors import InputError
-from ._common import add_initial_soc_argument, positive_int, print_json, with_initial_soc
+from ._common import (
+    add_battery_estimate_argument,
+    add_initial_soc_argument,
+    positive_int,
+    print_json,
+    with_initial_soc,
+)
 
 HELP = "Pareto front of tracking error vs battery use per manoeuvre (energy-aware NMPC)"
 
@@ -49,6 +55,7 @@ def add_arguments(p) -> None:
     add_initial_soc_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_battery_estimate_argument(p, default=None)  # None: the --sweep file's, else ekf
 
 
 def build_specs(args):
@@ -70,6 +77,7 @@ def build_specs(args):
             nmpc=sw.get("nmpc") or {},
             mode=pick(args.mode, "mode", "rti"), manoeuvres_file=args.manoeuvres,
             params_file=args.params, initial_soc_pct=args.initial_soc,
+            battery_estimate=pick(args.battery_estimate, "battery_estimate", "ekf"),
         )  # fmt: skip
         specs.append(spec.validate(src))
     study_id = args.study_id or sw.get("study_id")

@@ -10,6 +10,7 @@ resumes); ``<out>/<study-id>/robustness_runs.csv`` and ``summary.json`` are writ
 from __future__ import annotations
 
 from ._common import (
+    add_battery_estimate_argument,
     add_clock_arguments,
     add_initial_soc_argument,
     host_clock_note,
@@ -84,6 +85,7 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="energympc-robustness", metavar="DIR")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_battery_estimate_argument(p)
 
 
 def run(args) -> int:
@@ -98,6 +100,7 @@ def run(args) -> int:
         integral_gain_per_s=args.integral_gain, clock=args.clock, compute_ms=args.compute_ms,
         initial_soc=soc, seed0=args.seed, executor=args.executor, workers=args.workers,
         study_id=args.study_id, progress=not args.no_progress, draw=args.draw,
+        battery_estimate=args.battery_estimate,
     )  # fmt: skip
     study = run_study(req, check_output_dir(args.out, "--out"))
     host_clock_note(args.clock)

@@ -15,6 +15,7 @@ Writes to ``--out DIR`` (default ``runs/<name>``): ``run.csv`` (one row per plan
 from __future__ import annotations
 
 from ._common import (
+    add_battery_estimate_argument,
     add_clock_arguments,
     add_initial_soc_argument,
     add_plant_arguments,
@@ -118,6 +119,7 @@ def _add_energy_arguments(g) -> None:
         "keeps its hold-and-land on the predicted voltage)",
     )
     add_initial_soc_argument(g)
+    add_battery_estimate_argument(g)
 
 
 def _add_supervisor_arguments(g) -> None:
@@ -194,7 +196,7 @@ def run(args) -> int:
         initial_soc_pct=args.initial_soc, plant=plant_options(args), w_energy=args.w_energy,
         eps=args.eps, measure=args.measure, track_scale=args.track_scale,
         energy_scale=args.energy_scale, battery_reserve_pct=args.battery_reserve,
-        energy_budget_wh=args.energy_budget_wh,
+        energy_budget_wh=args.energy_budget_wh, battery_estimate=args.battery_estimate,
         i_max_a=args.i_max, battery_limits=not args.no_battery_limits, solver=args.solver,
         mode=args.mode, supervised=not args.no_supervisor,
         delay_compensation=not args.no_delay_compensation, rearm_after=args.rearm_after,

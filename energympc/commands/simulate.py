@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 from ._common import (
+    add_battery_estimate_argument,
     add_clock_arguments,
     add_initial_soc_argument,
     add_plant_arguments,
@@ -53,6 +54,7 @@ def add_arguments(p) -> None:
     )
     add_plant_arguments(p)
     add_initial_soc_argument(p)
+    add_battery_estimate_argument(p)
     add_clock_arguments(p, fixed=False)
     p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p.add_argument("--out", metavar="DIR",
@@ -74,6 +76,7 @@ def run(args) -> int:
     from ..limits import check_run_size
     from ..report.outputs import check_output_dir
     from ..simulation import simulate
+    from ..simulation.battery_estimate import battery_observer
     from ..simulation.flight import require_a_solve, split_host_timing
     from ..simulation.manoeuvres import get_manoeuvre
     from ..simulation.plant_options import plant_setup
@@ -90,13 +93,15 @@ def run(args) -> int:
                                                         man.wind_model())  # fmt: skip
     check_run_size(duration, args.plant_rate, args.control_rate, "--duration")
 
+    observer = battery_observer(args.battery_estimate, params, seed=args.seed)
     controller = make_controller(args.controller, params, constraints, clock=args.clock,
-                                 control_rate_hz=args.control_rate, delay_s=delay_s)  # fmt: skip
+                                 control_rate_hz=args.control_rate, delay_s=delay_s,
+                                 observer=observer)  # fmt: skip
     res = simulate(
         controller, man.reference(), duration, params, x0=man.x0(params),
         plant_params=plant_params, plant_rate_hz=args.plant_rate,
         control_rate_hz=args.control_rate, delay_s=delay_s, wind=wind, seed=args.seed,
-        u_bounds=(constraints.u_lower, constraints.u_upper),
+        u_bounds=(constraints.u_lower, constraints.u_upper), battery=observer,
     )  # fmt: skip
     require_a_solve(res, getattr(controller, "name", args.controller), constraints)
     m, host = split_host_timing(res, args.clock)  # the host's apart: the same bytes every run

@@ -45,6 +45,9 @@ class FlightRequest:
     battery_reserve_pct: float | None = None
     i_max_a: float | None = None
     battery_limits: bool = True
+    # what the controller reads for SOC and the RC voltages (.battery_estimate): an estimator
+    # on the power module's samples, or the simulator's truth
+    battery_estimate: str = "ekf"
     solver: str = "embedded"
     mode: str = "rti"
     # the supervisor
@@ -148,11 +151,14 @@ def nmpc_options(req: FlightRequest) -> dict:
     return nmpc_options
 
 
-def build_controller(req: FlightRequest, prep: PreparedFlight):
-    """The supervised energy-aware NMPC of ``req`` (or the NMPC alone), faults injected."""
+def build_controller(req: FlightRequest, prep: PreparedFlight, observer=None):
+    """The supervised energy-aware NMPC of ``req`` (or the NMPC alone), faults injected;
+    ``observer`` (:func:`.battery_estimate.battery_observer`): its margin widens the NMPC's
+    voltage limit (:class:`.battery_estimate.VoltageMargin`)."""
     from ..supervisor import SupervisorConfig
     from ..supervisor.build import build_supervised_nmpc
     from . import faults
+    from .battery_estimate import VoltageMargin
 
     cfg = SupervisorConfig(
         rearm_after=req.rearm_after,
@@ -165,14 +171,18 @@ def build_controller(req: FlightRequest, prep: PreparedFlight):
         **fixed_compute(req.compute_ms),
     )
     budget = _energy_budget(req, prep)
+
+    def _margin(nmpc):
+        return nmpc if observer is None else VoltageMargin(nmpc, observer)
+
     ctrl = build_supervised_nmpc(
         prep.params, prep.constraints, prep.reference, prep.x0,
         w_energy=energy_weight(req), measure=req.measure, track_scale=req.track_scale,
         energy_scale=req.energy_scale, solver=req.solver, mode=req.mode,
         nmpc_options=nmpc_options(req), supervised=req.supervised, config=cfg,
         control_rate_hz=req.plant.control_rate_hz, delay_s=prep.delay_s,
-        wrap=lambda nmpc: faults.wrap_controller(budget.row(nmpc) if budget else nmpc,
-                                                 prep.inject),
+        wrap=lambda nmpc: faults.wrap_controller(
+            _margin(budget.row(nmpc) if budget else nmpc), prep.inject),
     )  # fmt: skip
     return budget.governed(ctrl) if budget else ctrl
 
@@ -206,8 +216,10 @@ def fly(req: FlightRequest, prep: PreparedFlight) -> Flight:
     import time
 
     from . import faults, simulate  # looked up at call time (the CLI's tests replace simulate)
+    from .battery_estimate import battery_observer
 
-    controller = build_controller(req, prep)
+    observer = battery_observer(req.battery_estimate, prep.params, seed=req.plant.seed)
+    controller = build_controller(req, prep, observer)
     wall = time.perf_counter()
     res = simulate(
         controller, prep.reference, prep.duration_s, prep.params, x0=prep.x0,
@@ -215,7 +227,7 @@ def fly(req: FlightRequest, prep: PreparedFlight) -> Flight:
         control_rate_hz=req.plant.control_rate_hz, delay_s=prep.delay_s, wind=prep.wind,
         seed=req.plant.seed, measure=faults.measurement(prep.inject),
         u_bounds=(prep.constraints.u_lower, prep.constraints.u_upper),
-        position_tolerance_m=prep.tolerance_m,
+        position_tolerance_m=prep.tolerance_m, battery=observer,
     )  # fmt: skip
     wall = time.perf_counter() - wall
     name = getattr(controller, "name", "nmpc")
@@ -231,6 +243,7 @@ def fly(req: FlightRequest, prep: PreparedFlight) -> Flight:
         w_energy=energy_weight(req),
         eps=req.eps,
         measure=req.measure,
+        battery_estimate=req.battery_estimate,
         battery_reserve_pct=req.battery_reserve_pct,
         initial_soc_pct=float(prep.params.battery["initial_soc_pct"]),
         delay_s=prep.delay_s,
@@ -375,16 +388,21 @@ def _battery_limits(res, controller) -> dict:
     if ncfg is None or not hasattr(ncfg, "v_min_cell_v"):
         return {}
     caps = np.array([s.get("throttle_cap", np.nan) for s in res.steps], float)
+    # the limit of each step: the base, raised by the battery estimate's margin when flown on
+    # one (.battery_estimate.VoltageMargin)
+    base = _v_min_base(controller, ncfg.v_min_cell_v)
     plan = [
-        (s["v_cell_plan_min"], s.get("battery_slack_v", 0.0))
+        (s["v_cell_plan_min"], s.get("battery_slack_v", 0.0), s.get("voltage_margin_v", 0.0))
         for s in res.steps
         if s.get("v_cell_plan_min") is not None and np.isfinite(s["v_cell_plan_min"])
     ]
-    short = [max(0.0, ncfg.v_min_cell_v - v - sl) for v, sl in plan]
+    short = [max(0.0, base + mg - v - sl) for v, sl, mg in plan]
+    margins = [s["voltage_margin_v"] for s in res.steps if "voltage_margin_v" in s]
     return {
-        "plan_v_cell_min_v": min((v for v, _ in plan), default=None),
+        "plan_v_cell_min_v": min((v for v, _, _ in plan), default=None),
         "plan_v_cell_shortfall_v": max(short, default=None),
-        "nmpc_v_min_cell_v": ncfg.v_min_cell_v,
+        "nmpc_v_min_cell_v": base,
+        "nmpc_voltage_margin_v_max": max(margins, default=None),
         "nmpc_i_max_a": ncfg.i_max_a,
         "throttle_cap_min": float(np.nanmin(caps)) if np.isfinite(caps).any() else None,
         "throttle_capped_steps": int(np.sum(caps < ncfg.u_upper[2])),
@@ -393,6 +411,18 @@ def _battery_limits(res, controller) -> dict:
         "battery_slack_a_max": max((s.get("battery_slack_a", 0.0) for s in res.steps),
                                    default=0.0),
     }  # fmt: skip
+
+
+def _v_min_base(controller, default: float) -> float:
+    """The NMPC's cell-voltage limit before the estimate's margin (the wrappers forward it)."""
+    c = controller
+    for _ in range(6):
+        if hasattr(c, "v_min_base"):
+            return float(c.v_min_base)
+        c = getattr(c, "primary", None) or getattr(c, "inner", None)
+        if c is None:
+            break
+    return default
 
 
 def json_safe(obj):

@@ -55,6 +55,7 @@ def simulate(
     measure: Callable[[float, np.ndarray], np.ndarray] | None = None,
     u_bounds: tuple | None = None,
     position_tolerance_m: float = 0.05,
+    battery=None,
 ) -> SimResult:
     """Run ``controller`` in closed loop on the plant for ``duration_s`` seconds.
 
@@ -62,10 +63,12 @@ def simulate(
     ``plant_params`` the plant's (model mismatch), default ``params``. ``measure(t, x)`` maps the
     true state to what the controller sees (default: the true state). Commands are sanitised
     before they reach the actuators: non-finite entries keep the previous command, all are clipped
-    to ``u_bounds`` (default: constraints.yaml). ``u0`` is the input applied before the first
-    command arrives (default: the nominal hover trim). Rates in [Hz], ``delay_s`` [s] (default:
-    the plant parameters' identified input delay). A run whose records would not fit in memory
-    is refused up front (:func:`energympc.limits.check_run_size`).
+    to ``u_bounds`` (default: constraints.yaml). ``battery``: a
+    :class:`~energympc.simulation.battery_estimate.BatteryObserver`, whose estimate replaces the
+    true SOC and RC voltages in what the controller sees (None: the truth). ``u0`` is the input
+    applied before the first command arrives (default: the nominal hover trim). Rates in [Hz],
+    ``delay_s`` [s] (default: the plant parameters' identified input delay). A run whose records
+    would not fit in memory is refused up front (:func:`energympc.limits.check_run_size`).
 
     Example::
 
@@ -91,11 +94,17 @@ def simulate(
     controller.reset(x.copy(), 0.0)
 
     wind_v = next_wind()
-    rec.put(0, x, line.applied, wind_v, *plant.outputs(x, line.applied, wind_v))
+    out = plant.outputs(x, line.applied, wind_v)
+    rec.put(0, x, line.applied, wind_v, *out)
+    if battery is not None:
+        battery.reset()
+        battery.start(0.0, out[1], out[0])
     for k in range(cfg.n_steps):
         t = k * dt
         if k % cfg.ratio == 0:
             x_meas = x.copy() if measure is None else np.asarray(measure(t, x.copy()), float)
+            if battery is not None:
+                x_meas = battery.measure(t, x_meas)
             u_cmd, info, wall_ms = _call(controller, t, x_meas, reference)
             u_cmd, sanitised = sanitise(u_cmd)
             # A controller that models its computation time reports when the command was
@@ -117,12 +126,18 @@ def simulate(
             x = plant.advance(x, u, wind_v, h)
         ground = plant.settle(x)
         wind_v = next_wind()
-        rec.put(k + 1, x, line.applied, wind_v, *plant.outputs(x, line.applied, wind_v), ground)
+        out = plant.outputs(x, line.applied, wind_v)
+        rec.put(k + 1, x, line.applied, wind_v, *out, ground)
+        if battery is not None:
+            battery.observe(t + dt, out[1], out[0])
         if not np.all(np.isfinite(x)):
             rec.truncate(k + 2)
             break
 
-    return assemble_result(rec.x, rec.u, rec.i, rec.v, rec.w, rec.ground, dt, reference,
-                           pd.DataFrame(controls), steps, cfg.plant_params, plant.energy_j,
-                           position_tolerance_m, plant.max_impact_mps, plant.loss_j,
-                           exceptions.entries())  # fmt: skip
+    res = assemble_result(rec.x, rec.u, rec.i, rec.v, rec.w, rec.ground, dt, reference,
+                          pd.DataFrame(controls), steps, cfg.plant_params, plant.energy_j,
+                          position_tolerance_m, plant.max_impact_mps, plant.loss_j,
+                          exceptions.entries())  # fmt: skip
+    if battery is not None:
+        res.metrics.update(battery.summary())
+    return res

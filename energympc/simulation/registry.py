@@ -26,7 +26,7 @@ from ..vehicle.parameters import Constraints, Params
 
 _FACTORIES: dict[str, tuple[Callable, str]] = {}
 # offered to every controller by the simulator; a factory that does not use one is not given it
-COMMON_OPTIONS = ("control_rate_hz", "delay_s", "clock")
+COMMON_OPTIONS = ("control_rate_hz", "delay_s", "clock", "observer")
 
 
 def register(name: str, help_text: str = ""):
@@ -74,29 +74,38 @@ def _pid(params, constraints, *, control_rate_hz=50.0, delay_s=None):
     return CascadedPID(params, constraints, delay_s=delay_s, control_rate_hz=control_rate_hz)
 
 
+def _margined(nmpc, observer):
+    """The NMPC whose voltage limit the battery observer's uncertainty widens (None: as is)."""
+    from .battery_estimate import VoltageMargin
+
+    return nmpc if observer is None else VoltageMargin(nmpc, observer)
+
+
 @register("nmpc", "the report's tracking NMPC, embedded real-time SQP (RTI), delay-compensated")
-def _nmpc(params, constraints, *, delay_s=None):
+def _nmpc(params, constraints, *, delay_s=None, observer=None):
     from ..control.delay import DelayCompensated
     from ..supervisor.build import build_nmpc
 
-    nmpc = build_nmpc(params, constraints)
+    nmpc = _margined(build_nmpc(params, constraints), observer)
     return DelayCompensated(nmpc, params, delay_s, (constraints.u_lower, constraints.u_upper))
 
 
 @register("nmpc-ipopt", "the same NMPC solved to convergence by IPOPT (reference, slow)")
-def _nmpc_ipopt(params, constraints, *, delay_s=None):
+def _nmpc_ipopt(params, constraints, *, delay_s=None, observer=None):
     from ..control.delay import DelayCompensated
     from ..supervisor.build import build_nmpc
 
-    nmpc = build_nmpc(params, constraints, solver="ipopt", mode="converged")
+    nmpc = _margined(build_nmpc(params, constraints, solver="ipopt", mode="converged"), observer)
     return DelayCompensated(nmpc, params, delay_s, (constraints.u_lower, constraints.u_upper))
 
 
 @register("supervised", "the NMPC with the safety supervisor and the PID fallback")
-def _supervised(params, constraints, *, control_rate_hz=50.0, delay_s=None, clock="model"):
+def _supervised(params, constraints, *, control_rate_hz=50.0, delay_s=None, clock="model",
+                observer=None):  # fmt: skip
     from ..supervisor import SupervisorConfig
     from ..supervisor.build import build_nmpc, build_supervised
 
-    return build_supervised(params, constraints, build_nmpc(params, constraints),
+    return build_supervised(params, constraints,
+                            _margined(build_nmpc(params, constraints), observer),
                             control_rate_hz=control_rate_hz, delay_s=delay_s,
                             config=SupervisorConfig(clock=clock))  # fmt: skip

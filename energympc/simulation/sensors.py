@@ -71,6 +71,23 @@ class PowerModule:
         return PowerModule.from_dict({**now, **changes})
 
 
+def _reading(v_true, i_true, pm: PowerModule, n_v, n_i):
+    """(V_m, I_m) of the module docstring from the truth and the noise draws (arrays or
+    floats): bias, noise, then the ADC's quantisation."""
+    v = v_true + pm.voltage_bias_v + n_v
+    i = i_true + pm.current_bias_a + n_i
+    if pm.voltage_resolution_v > 0:
+        v = pm.voltage_resolution_v * np.round(v / pm.voltage_resolution_v)
+    if pm.current_resolution_a > 0:
+        i = pm.current_resolution_a * np.round(i / pm.current_resolution_a)
+    return v, i
+
+
+def _dropout_samples(pm: PowerModule, length_s: float, dt_s: float) -> int:
+    """Samples one dropout of ``length_s`` [s] loses (at least the one that starts it)."""
+    return max(1, int(round(length_s / dt_s)))
+
+
 def _dropped(n: int, dt_s: float, pm: PowerModule, rng) -> np.ndarray:
     lost = np.zeros(n, bool)
     if pm.dropout_probability <= 0:
@@ -80,7 +97,7 @@ def _dropped(n: int, dt_s: float, pm: PowerModule, rng) -> np.ndarray:
     k = 0
     while k < n:
         if starts[k]:
-            m = max(1, int(round(lengths[k] / dt_s)))
+            m = _dropout_samples(pm, lengths[k], dt_s)
             lost[k : k + m] = True
             k += m
         else:
@@ -112,12 +129,8 @@ def measure(truth: pd.DataFrame, pm: PowerModule | None = None, *, seed: int | N
     n = ts.size
     v_true = np.interp(ts, t, truth["voltage_v"].to_numpy(float))
     i_true = np.interp(ts, t, truth["current_a"].to_numpy(float))
-    v = v_true + pm.voltage_bias_v + rng.normal(0.0, pm.voltage_noise_v, n)
-    i = i_true + pm.current_bias_a + rng.normal(0.0, pm.current_noise_a, n)
-    if pm.voltage_resolution_v > 0:
-        v = pm.voltage_resolution_v * np.round(v / pm.voltage_resolution_v)
-    if pm.current_resolution_a > 0:
-        i = pm.current_resolution_a * np.round(i / pm.current_resolution_a)
+    n_v = rng.normal(0.0, pm.voltage_noise_v, n)
+    v, i = _reading(v_true, i_true, pm, n_v, rng.normal(0.0, pm.current_noise_a, n))
     arrival = ts + pm.latency_s + np.abs(rng.normal(0.0, pm.latency_jitter_s, n))
     out = pd.DataFrame({"t_s": ts, "arrival_s": arrival, "voltage_v": v, "current_a": i,
                         "true_voltage_v": v_true, "true_current_a": i_true})  # fmt: skip
@@ -126,3 +139,58 @@ def measure(truth: pd.DataFrame, pm: PowerModule | None = None, *, seed: int | N
     keep = ~_dropped(n, dt, pm, rng)
     out = out[keep].sort_values("arrival_s", kind="stable")
     return out.reset_index(drop=True)
+
+
+class SampleStream:
+    """The power module of :func:`measure` sample by sample, in a running simulation: the plant's
+    true pack voltage and current are fed at every plant step (:meth:`feed`, increasing times),
+    and :meth:`arrived` hands out, in arrival order, the samples that have reached the flight
+    computer by then, each ``(t_s, voltage_v, current_a)`` stamped with the time it was taken.
+    The same sampling, noise, quantisation, latency and dropout process as :func:`measure`,
+    drawn sample by sample from one seeded generator (so the draws differ from a batch's)."""
+
+    def __init__(self, pm: PowerModule, t0_s: float, *, seed: int | None = None):
+        import heapq
+
+        self.pm, self._heap, self._push, self._pop = pm, [], heapq.heappush, heapq.heappop
+        self.rng = np.random.default_rng(pm.seed if seed is None else seed)
+        self.dt_s, self.k, self.t0_s = 1.0 / pm.rate_hz, 0, t0_s
+        self._last: tuple[float, float, float] | None = None
+        self._dropped_left = 0
+
+    def feed(self, t_s: float, voltage_v: float, current_a: float) -> None:
+        """The truth at plant time ``t_s``: every sample taken since the last feed is drawn."""
+        last, pm, rng = self._last, self.pm, self.rng
+        self._last = (t_s, voltage_v, current_a)
+        if last is None:
+            last = self._last
+        while (tk := self.t0_s + self.k * self.dt_s) <= t_s + 1e-12:
+            w = 0.0 if t_s <= last[0] else (tk - last[0]) / (t_s - last[0])
+            v_true = last[1] + w * (voltage_v - last[1])
+            i_true = last[2] + w * (current_a - last[2])
+            v, i = _reading(v_true, i_true, pm, rng.normal(0.0, pm.voltage_noise_v),
+                            rng.normal(0.0, pm.current_noise_a))  # fmt: skip
+            arrival = tk + pm.latency_s + abs(rng.normal(0.0, pm.latency_jitter_s))
+            self.k += 1
+            if self._lost(rng):
+                continue
+            self._push(self._heap, (arrival, self.k, tk, float(v), float(i)))
+
+    def _lost(self, rng) -> bool:
+        pm = self.pm
+        if self._dropped_left > 0:
+            self._dropped_left -= 1
+            return True
+        if pm.dropout_probability > 0 and rng.random() < pm.dropout_probability:
+            length = rng.exponential(pm.dropout_mean_s)
+            self._dropped_left = _dropout_samples(pm, length, self.dt_s) - 1
+            return True
+        return False
+
+    def arrived(self, t_s: float) -> list[tuple[float, float, float]]:
+        """The samples whose arrival time is <= ``t_s``, in arrival order."""
+        out = []
+        while self._heap and self._heap[0][0] <= t_s:
+            _, _, tk, v, i = self._pop(self._heap)
+            out.append((tk, v, i))
+        return out

@@ -100,19 +100,46 @@ def cruise_endurance(params: Params, soc_pct: float, reserve_pct: float = 20.0,
 
 
 def simulated_hover_endurance(params: Params, soc_pct: float, reserve_pct: float = 20.0,
-                              *, horizon_s: float | None = None) -> dict:  # fmt: skip
-    """Hover time [s] of the full closed loop (PID) from ``soc_pct`` until a limit is crossed."""
+                              *, horizon_s: float | None = None,
+                              battery_estimate: str = "truth") -> dict:  # fmt: skip
+    """Hover time [s] of the full closed loop (PID) from ``soc_pct`` until a limit is crossed.
+    ``battery_estimate`` (:mod:`energympc.simulation.battery_estimate`): the estimator the
+    vehicle flies on; then also the time its estimate reaches the reserve
+    (``estimated_reserve_time_s``: when the vehicle would decide to land) and that decision's
+    error against the true crossing (``reserve_decision_error_s``)."""
     from ..control.pid import CascadedPID
     from ..control.reference import SetPoint
     from ..simulation import initial_state, simulate
+    from ..simulation.battery_estimate import battery_observer
     from ..vehicle.parameters import load_constraints
 
     _check(params, soc_pct, reserve_pct)
     est = hover_endurance(params, soc_pct, reserve_pct)["hover_time_s"]
     horizon_s = horizon_s or 1.15 * est + 5.0
     x0 = initial_state(params, (0.0, 0.0, -2.0), soc_pct=soc_pct)
+    observer = battery_observer(battery_estimate, params.replace(
+        **{"battery.initial_soc_pct": float(soc_pct)}))  # fmt: skip
     res = simulate(CascadedPID(params, load_constraints()), SetPoint((0.0, 0.0, -2.0)), horizon_s,
-                   params, x0=x0)  # fmt: skip
+                   params, x0=x0, battery=observer)  # fmt: skip
+    out = _first_limit(res, params, reserve_pct)
+    if observer is not None:
+        rows = np.asarray(observer.rows, float)
+        hit = np.nonzero(rows[:, 1] <= reserve_pct)[0]
+        t_est = float(rows[hit[0], 0]) if hit.size else float("nan")
+        soc_true = res.df["soc_pct"].to_numpy()
+        true_hit = np.nonzero(soc_true <= reserve_pct)[0]
+        t_true = float(res.df["t_s"].to_numpy()[true_hit[0]]) if true_hit.size else float("nan")
+        out.update(
+            battery_estimate=battery_estimate,
+            estimated_reserve_time_s=t_est,
+            reserve_decision_error_s=t_est - t_true,
+            soc_estimate_error_max_pct=res.metrics["soc_estimate_error_max_pct"],
+        )
+    return out
+
+
+def _first_limit(res, params: Params, reserve_pct: float) -> dict:
+    """The first limit the simulated hover crossed (truth), and when."""
     df = res.df
     v_cell = df["voltage_v"].to_numpy() / params.battery["cells"]
     soc = df["soc_pct"].to_numpy()
@@ -130,7 +157,7 @@ def simulated_hover_endurance(params: Params, soc_pct: float, reserve_pct: float
 
 
 def endurance_summary(params: Params, soc_pct: float, reserve_pct: float = 20.0, *,
-                      simulated: bool = True) -> dict:  # fmt: skip
+                      simulated: bool = True, battery_estimate: str = "ekf") -> dict:  # fmt: skip
     """``energympc endurance``: quasi-static hover time [s] and best-speed range [m] from
     ``soc_pct`` to the first limit, and (``simulated``) the closed-loop hover check with the
     quasi-static time's relative difference to it; ``cruise``: range per speed."""
@@ -140,9 +167,14 @@ def endurance_summary(params: Params, soc_pct: float, reserve_pct: float = 20.0,
     cruise = cruise_endurance(params, soc_pct, reserve_pct)
     out.update(best_range_m=cruise["best_range_m"], best_speed_mps=cruise["best_speed_mps"])
     if simulated:
-        sim = simulated_hover_endurance(params, soc_pct, reserve_pct)
+        sim = simulated_hover_endurance(params, soc_pct, reserve_pct,
+                                        battery_estimate=battery_estimate)  # fmt: skip
         out["simulated_hover_time_s"] = sim["simulated_hover_time_s"]
         out["simulated_limit"] = sim["limit"]
+        for k in ("battery_estimate", "estimated_reserve_time_s", "reserve_decision_error_s",
+                  "soc_estimate_error_max_pct"):  # fmt: skip
+            if k in sim:
+                out[k] = sim[k]
         out["hover_time_rel_diff"] = out["hover_time_s"] / sim["simulated_hover_time_s"] - 1.0
     out["cruise"] = cruise["cruise"]
     return out

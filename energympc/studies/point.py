@@ -74,7 +74,7 @@ def base_task(spec: StudySpec) -> dict:
         "manoeuvre": spec.manoeuvre, "measure": spec.measure, "controller": spec.controller,
         "solver": spec.solver, "mode": spec.mode, "nmpc": dict(spec.nmpc), "seed": spec.seed,
         "manoeuvres_file": spec.manoeuvres_file, "params_file": spec.params_file,
-        "initial_soc_pct": spec.initial_soc_pct,
+        "initial_soc_pct": spec.initial_soc_pct, "battery_estimate": spec.battery_estimate,
     }  # fmt: skip
 
 
@@ -145,6 +145,7 @@ def simulate_point(task: dict, reference=None, **plant):
     instead of the manoeuvre's (the open-loop optimum's path, :func:`optimal_path_point`);
     ``plant``: ``plant_params`` / ``plant_rate_hz`` of the simulator (a mismatched plant)."""
     from ..simulation import simulate
+    from ..simulation.battery_estimate import DEFAULT_KIND, battery_observer
 
     params = params_for(task.get("params_file"), task.get("initial_soc_pct"))
     man = manoeuvre_for(task["manoeuvre"], task.get("manoeuvres_file"))
@@ -156,12 +157,16 @@ def simulate_point(task: dict, reference=None, **plant):
         mean = (0.0, 0.0, 0.0) if wind is None else tuple(float(v) for v in wind.mean_velocity_mps)
         _apply_tuning(ctrl, {**energy_tuning(task), "wind_mps": mean})
     run = simulate
+    observer = battery_observer(task.get("battery_estimate", DEFAULT_KIND), params,
+                                seed=int(task.get("seed", 0)))  # fmt: skip
+    if observer is not None and task["controller"] == "nmpc":
+        flown = _margined(ctrl, observer)
     if task.get("budget_wh") is not None:  # the governor steps in Python, between C steps
         from ..control.budget import EnergyBudget
 
         budget = EnergyBudget(float(task["budget_wh"]), man.duration_s, params)
-        flown = budget.governed(budget.row(ctrl))
-    elif compiled_loop() and task["controller"] == "nmpc":
+        flown = budget.governed(budget.row(flown))
+    elif compiled_loop() and task["controller"] == "nmpc" and observer is None:
         from ..simulation.compiled import simulate_compiled, supports
 
         run = simulate_compiled if supports(ctrl) else simulate
@@ -169,10 +174,26 @@ def simulate_point(task: dict, reference=None, **plant):
         flown, reference or man.reference(), man.duration_s, params, x0=man.x0(params),
         wind=wind, seed=int(task.get("seed", 0)),
         position_tolerance_m=man.tolerance_m, **plant,
+        **({"battery": observer} if observer is not None else {}),
     )  # fmt: skip
-    if flown is not ctrl:
+    if task.get("budget_wh") is not None:
         res.metrics.update(flown.budget.summary(res.metrics))
     return res, man, params, ctrl
+
+
+_MARGINS: dict[int, object] = {}
+
+
+def _margined(ctrl, observer):
+    """The cached NMPC with its voltage margin (one wrapper per controller: it restores the base
+    limit at every run's reset); the estimator in the loop (C closed loop: none yet)."""
+    from ..simulation.battery_estimate import VoltageMargin
+
+    m = _MARGINS.get(id(ctrl))
+    if m is None or m.inner is not ctrl:
+        m = _MARGINS[id(ctrl)] = VoltageMargin(ctrl, observer)
+    m.observer = observer
+    return m
 
 
 def compiled_loop() -> bool:

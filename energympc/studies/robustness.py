@@ -30,7 +30,9 @@ class StudyRequest:
     [m], the supervisor's integrator gain [1/s] and deadline clock ("model": reproducible;
     ``compute_ms`` [ms]: a fixed modelled step time), the initial SOC [%] (None: the
     parameters', a value, or a (lo, hi) range drawn per run), first seed, executor. ``draw``:
-    fly only the draw of that seed (a failure of the full study, alone: the same result)."""
+    fly only the draw of that seed (a failure of the full study, alone: the same result).
+    ``battery_estimate``: the estimator in the loop, or "truth"
+    (:mod:`energympc.simulation.battery_estimate`)."""
 
     runs: int = 200
     manoeuvre: str = "relocate_2m"
@@ -50,6 +52,7 @@ class StudyRequest:
     study_id: str | None = None
     progress: bool = True
     draw: int | None = None
+    battery_estimate: str = "ekf"  # what the controller reads for the battery state
 
 
 @dataclass
@@ -141,6 +144,7 @@ def _controller(task: dict, params, constraints):
     simulator resets it at the start of every run."""
     key = controller_key(task)
     if key not in _CACHE:
+        from ..simulation.battery_estimate import DEFAULT_KIND, VoltageMargin, battery_observer
         from ..simulation.flight import fixed_compute
         from ..simulation.manoeuvres import get_manoeuvre
         from ..supervisor import SupervisorConfig
@@ -152,13 +156,17 @@ def _controller(task: dict, params, constraints):
             integral_gain_per_s=float(task.get("integral_gain_per_s", 1.0)),
             **fixed_compute(task.get("compute_ms")),
         )
+        # the estimator in the loop (reset by every run; its sensor seed is the run's)
+        observer = battery_observer(task.get("battery_estimate", DEFAULT_KIND), params)
         # scales of the nominal manoeuvre's first OCP: the same for every draw of the study
-        _CACHE[key] = build_supervised_nmpc(
+        ctrl = build_supervised_nmpc(
             params, constraints, man.reference(), man.x0(params),
             w_energy=float(task.get("w_energy", 0.0)), measure="energy",
             solver=task.get("solver", "embedded"), mode=task.get("mode", "rti"),
             supervised=task.get("supervisor", True), config=cfg,
+            wrap=lambda nmpc: nmpc if observer is None else VoltageMargin(nmpc, observer),
         )  # fmt: skip
+        _CACHE[key] = (ctrl, observer)
     return _CACHE[key]
 
 
@@ -182,12 +190,15 @@ def run_case(task: dict) -> dict:
     plant = Mismatch(case["mismatch"]).apply(params)
     duration_s = float(task.get("duration_s", man.duration_s))
     check_run_size(duration_s, 200.0, 50.0, f"robustness: task {task.get('task_id', '')}")
-    ctrl = _controller(task, params, constraints)
+    ctrl, observer = _controller(task, params, constraints)
+    if observer is not None:
+        observer.seed = int(task["seed"])
     wall = time.perf_counter()
     res = simulate(
         ctrl, man.reference(), duration_s, params,
         x0=man.x0(params), plant_params=plant, wind=Wind(**case["wind"]),
         seed=int(task["seed"]), u_bounds=(constraints.u_lower, constraints.u_upper),
+        battery=observer,
     )  # fmt: skip
     wall = time.perf_counter() - wall
     m = res.metrics
@@ -228,6 +239,8 @@ def run_case(task: dict) -> dict:
         "fallback_events": len([e for e in events if e["mode"] == "fallback"]),
         "fallback_reasons": sorted({e["reason"] for e in events if e["mode"] == "fallback"}),
         "deadline_misses": int(getattr(ctrl, "deadline_misses", 0)),
+        "battery_estimate": m.get("battery_estimate", "truth"),
+        "soc_estimate_error_max_pct": m.get("soc_estimate_error_max_pct", 0.0),
         "wall_s": wall,
     }
 
@@ -280,6 +293,7 @@ def summarise(rows: list[dict]) -> dict:
 def check_request(req: StudyRequest) -> StudyRequest:
     """``req`` with its settings as a tuple and its study id (given, or derived from what
     defines the study), once its options are known to be valid."""
+    from ..simulation.battery_estimate import check_kind
     from ..simulation.manoeuvres import get_manoeuvre
     from ..supervisor.config import CLOCK_CHOICES
     from .executors import parse_executor
@@ -300,6 +314,7 @@ def check_request(req: StudyRequest) -> StudyRequest:
     if req.draw is not None and (not isinstance(req.draw, int) or req.draw < 0):
         raise InputError(f"--draw: expected a draw's seed (an integer >= 0), got {req.draw!r}")
     parse_executor(req.executor)
+    check_kind(req.battery_estimate)
     get_manoeuvre(req.manoeuvre)
     soc_values = soc if isinstance(soc, tuple) else (soc,)
     # a draw alone is a study of its own: it flies again rather than reading the full study's
@@ -307,6 +322,7 @@ def check_request(req: StudyRequest) -> StudyRequest:
         req.study_id
         or f"robust-{req.manoeuvre}-{'sup' if req.supervisor else 'nosup'}-w{req.w_energy:g}"
         f"-i{req.integral_gain_per_s:g}-wind{req.wind_max_mps:g}-{req.clock}"
+        f"-battery-{req.battery_estimate}"
         + (f"-c{req.compute_ms:g}" if req.compute_ms is not None else "")
         + (f"-soc{'-'.join(f'{v:g}' for v in soc_values)}" if soc is not None else "")
         + (f"-draw{req.draw}" if req.draw is not None else f"-s{req.seed0}")
@@ -325,7 +341,7 @@ def run_study(req: StudyRequest, out_dir) -> StudyResult:
     soc = req.initial_soc
     extra = {"clock": req.clock, "integral_gain_per_s": req.integral_gain_per_s,
              "wind_max_mps": req.wind_max_mps, "gust_max_mps": req.gust_max_mps,
-             "success_m": req.success_m}  # fmt: skip
+             "success_m": req.success_m, "battery_estimate": req.battery_estimate}  # fmt: skip
     if soc is not None:  # absent by default: the ids of earlier studies stay valid
         extra["initial_soc"] = list(soc) if isinstance(soc, tuple) else soc
     if req.compute_ms is not None:  # likewise
@@ -386,5 +402,9 @@ def study_summary(req: StudyRequest, good: list, errors: list) -> dict:
         "errors": [{"task_id": r["task_id"], "error": r["error"]} for r in errors],
         "executor": req.executor,
         "clock": req.clock,
+        "battery_estimate": req.battery_estimate,
+        "soc_estimate_error_max_pct": max(
+            (r.get("soc_estimate_error_max_pct", 0.0) for r in good), default=None
+        ),  # fmt: skip
         "draw": req.draw,
     }

@@ -45,6 +45,7 @@ class StudySpec:
     params_file: str | None = None
     seed: int = 0
     initial_soc_pct: float | None = None  # default: the parameter file's
+    battery_estimate: str = "ekf"  # the battery state flown on (simulation.battery_estimate)
 
     def validate(self, source: str = "pareto") -> StudySpec:
         if self.method not in METHODS:
@@ -82,6 +83,11 @@ class StudySpec:
             raise InputError(f"{source}: key 'initial_soc_pct': expected a SOC in (0, 100] %")
         if not isinstance(self.nmpc, dict):
             raise InputError(f"{source}: key 'nmpc': expected a mapping of NMPCConfig overrides")
+        from ..simulation.battery_estimate import KINDS
+
+        if self.battery_estimate not in KINDS:
+            raise InputError(f"{source}: key 'battery_estimate': expected one of "
+                             f"{', '.join(KINDS)}, got {self.battery_estimate!r}")  # fmt: skip
         return self
 
     def definition(self) -> dict:
