@@ -2,7 +2,8 @@
 flight log, or over simulated flights against their truth (issue 19).
 
 LOG: a PX4 ULog (battery_status), an ArduPilot DataFlash log (BAT or CURR; text .log or binary
-.bin) or a battery CSV. Per estimator: the SOC trace (and the RC voltages where estimated) next to
+.bin), a MAVLink .tlog or live URL (BATTERY_STATUS; energympc/io/mavlink.py) or a battery CSV.
+Per estimator: the SOC trace (and the RC voltages where estimated) next to
 the coulomb reference (the measured current counted from the SOC at rest, with the capacity), the
 innovation RMS per cell, the resistance and the remaining time to the reserve at the end
 (energympc/estimation/logs.py). Cells and capacity left out come from the log's parameters (said
@@ -33,7 +34,9 @@ def _offset(text: str) -> float:
 
 def add_arguments(p) -> None:
     p.add_argument("file", metavar="LOG", nargs="?",
-                   help="battery log (.ulg, .bin, .log, .csv); not with --monte-carlo")  # fmt: skip
+                   help="battery log (.ulg, .bin, .log, .tlog, .csv) or a live MAVLink URL "
+                        "(udpin:0.0.0.0:14550[?duration_s=60&samples=N]); not with "
+                        "--monte-carlo")  # fmt: skip
     p.add_argument("--cells", type=positive_int, metavar="N",
                    help="cells in series (default: the log's, e.g. PX4 BAT1_N_CELLS)")  # fmt: skip
     p.add_argument("--capacity-ah", type=finite_float, metavar="C",

@@ -1,8 +1,9 @@
 """Fit the pack's Thevenin model (R0, one or two RC pairs, OCV) to a pulse test, a discharge test
 or a flight log (issue 9).
 
-FILE: a PX4 ULog (.ulg, topic battery_status), an ArduPilot DataFlash log (.bin/.log, BAT or CURR)
-or a CSV with columns t_s, current_a, voltage_v (current positive on discharge). The initial SOC
+FILE: a PX4 ULog (.ulg, topic battery_status), an ArduPilot DataFlash log (.bin/.log, BAT or CURR),
+a MAVLink .tlog or live URL (udpin:0.0.0.0:14550, energympc/io/mavlink.py) or a CSV with
+columns t_s, current_a, voltage_v (current positive on discharge). The initial SOC
 comes from a rest period through the prior OCV curve (the --params file's, else the shipped
 pack's), then coulomb counting; without a rest it is fitted. --validate-fraction F fits on the
 first 1-F of the log and predicts the voltage of the rest from its current. Cells and capacity
@@ -20,7 +21,8 @@ HELP = "fit R0, RC pairs and the OCV of the pack from a battery log (pulse, disc
 def add_arguments(p):
     from ._common import finite_float, positive_int
 
-    p.add_argument("file", metavar="FILE", help="battery log (.ulg, .bin, .log, .csv)")
+    p.add_argument("file", metavar="FILE", help="battery log (.ulg, .bin, .log, .tlog, .csv) or a "
+                   "live MAVLink URL (udpin:0.0.0.0:14550[?duration_s=60&samples=N])")  # fmt: skip
     p.add_argument(
         "--cells",
         type=positive_int,

@@ -26,7 +26,10 @@ def read_log(path: str | Path) -> pd.DataFrame:
     header already uses the canonical names (t_s, current_a, voltage_v[, discharged_mah]) is
     mapped explicitly."""
     from ..io import read_battery_log
+    from ..io.mavlink import is_mavlink_url
 
+    if is_mavlink_url(path):  # a live MAVLink link (udpin:0.0.0.0:14550): no file to check
+        return read_battery_log(path)
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: file not found")

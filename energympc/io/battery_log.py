@@ -16,6 +16,8 @@ the log carries (:class:`.log_params.LogBatteryParams`). Sources (by content, th
   else current_filtered_a; discharged_mah), the instance with data; throttle from
   ``actuator_motors`` (normalised, NaN = stopped) or ``actuator_outputs`` (PWM us).
 - ArduPilot DataFlash, binary or text (:mod:`.dataflash`): BAT or CURR; throttle from RCOU/CTUN.
+- MAVLink telemetry (:mod:`.mavlink`), a .tlog or a live URL (``udpin:0.0.0.0:14550``):
+  BATTERY_STATUS, else SYS_STATUS; throttle from SERVO_OUTPUT_RAW; PARAM_VALUE for the settings.
 - A bench CSV: Tyto/RCbenchmark export (detected), or any CSV with ``columns`` mapping.
 """
 
@@ -49,7 +51,11 @@ def _kind(p: Path) -> str:
 
     if is_text_dataflash(head) or head.startswith(b"\xa3\x95\x80"):
         return "dataflash"
+    from .mavlink import is_tlog
+
     suf = p.suffix.lower()
+    if is_tlog(head) or suf == ".tlog":  # by content: a ground station's log has any name
+        return "tlog"
     if suf == ".ulg":
         return "ulog"
     if suf == ".bin":
@@ -297,6 +303,24 @@ def read_dataflash_battery(p: Path, src, esc_range_us, user_range) -> pd.DataFra
     return df
 
 
+def read_mavlink_battery(source, src, esc_range_us, user_range) -> pd.DataFrame:
+    """A MAVLink tlog or live URL (:mod:`.mavlink`: BATTERY_STATUS, else SYS_STATUS)."""
+    from .mavlink import read_mavlink
+
+    d = read_mavlink(source, src=src, esc_range_us=esc_range_us, user_range=user_range)
+    warnings = d["warnings"]
+    thr = None
+    if d["throttle"] is not None:
+        thr = hold(d["throttle_t_s"], d["throttle"], d["t_s"])
+    else:
+        warnings.append("no SERVO_OUTPUT_RAW motor outputs: no throttle column")
+    df = finish(d["t_s"], d["voltage_v"], d["current_a"], mah=d["discharged_mah"], throttle=thr,
+                src=src, warnings=warnings, origin=d["message"])  # fmt: skip
+    df.attrs["warnings"] = warnings
+    df.attrs["log_params"] = d["log_params"]
+    return df
+
+
 _GUESS = {  # canonical -> (name test on the normalised header without its unit, SI unit)
     "t_s": (
         lambda n: n in ("time", "t", "timestamp", "time_s", "elapsed") or n.startswith("time"),
@@ -390,12 +414,17 @@ def read_battery_log(
     ``esc_range_us`` maps PWM outputs to throttle (default: the log's MOT_PWM_MIN/MAX for
     ArduPilot, else 1000-2000 us); ``columns`` maps a generic CSV (canonical name -> column).
     """
-    p = Path(path)
+    from .mavlink import is_mavlink_url
+
+    live = is_mavlink_url(path)  # a live MAVLink link, not a file
+    p = path if live else Path(path)
     src = src or p
-    kind = _kind(p)
+    kind = "tlog" if live else _kind(p)
     user = esc_range_us is not None
     rng = tuple(esc_range_us) if user else (1000.0, 2000.0)
-    if kind == "ulog":
+    if kind == "tlog":
+        df = read_mavlink_battery(p, src, rng, user)
+    elif kind == "ulog":
         df = read_ulog_battery(p, src, rng)
     elif kind == "dataflash":
         df = read_dataflash_battery(p, src, rng, user)
