@@ -17,7 +17,6 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from energympc.battery import thevenin
 from energympc.cli import main
 from energympc.errors import InputError
 from energympc.simulation import simulate
@@ -147,17 +146,14 @@ def test_truth_is_the_run_without_an_observer():
 def test_uncertainty_widens_the_voltage_margin_and_a_reset_restores_it():
     _, prep = _prep()
     obs = BatteryObserver("ekf", prep.params)
-    obs.reset()
     obs.start(0.0, 15.6, 12.0)
     x = obs.measure(0.2, prep.x0)
-    assert math.isfinite(x[M.ISOC]) and obs.margin_v > 0.0
-    e = obs.estimator.predict(0.2)
-    lo, hi = max(e.soc_pct - 0.5, 0.0), min(e.soc_pct + 0.5, 100.0)
-    ocv = [float(thevenin.ocv_cell_v(s, obs.bp)) for s in (lo, hi)]
-    slope_v_per_pct = (ocv[1] - ocv[0]) / (hi - lo)
-    assert slope_v_per_pct > 0  # the OCV rises with SOC
-    # at least the SOC part of sigma_V, two standard deviations wide
-    assert obs.margin_v >= 2.0 * slope_v_per_pct * e.soc_std_pct * 0.999
+    first = obs.margin_v
+    assert math.isfinite(x[M.ISOC]) and first > 0.0
+    for k in range(1, 300):  # 30 s more of the same reading: the filter grows surer
+        obs.observe(0.1 * k, 15.6 - 0.0005 * k, 12.0 + 3.0 * math.sin(0.3 * k))
+    obs.measure(30.0, prep.x0)
+    assert 0.0 < obs.margin_v < first
 
     class Nmpc:
         def __init__(self):

@@ -231,20 +231,34 @@ def _place(peer) -> dict | None:
     if len(cpus) < 2 or pid is None:
         return None
     try:
-        os.sched_setaffinity(0, {cpus[0]})
-        os.sched_setaffinity(pid, {cpus[1]})
+        _pin_process(os.getpid(), {cpus[0]})
+        _pin_process(pid, {cpus[1]})
     except OSError:
         return None
     return {"energympc_cpu": cpus[0], "acados_cpu": cpus[1]}
 
 
+def _pin_process(pid: int, cpus: set) -> None:
+    """Every thread of ``pid`` on ``cpus`` (sched_setaffinity moves one thread: a process's
+    BLAS or OpenMP threads, spinning after a call, would stay on the other's core)."""
+    from pathlib import Path
+
+    tids = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()] if Path(
+        f"/proc/{pid}/task").is_dir() else [pid]  # fmt: skip
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except ProcessLookupError:  # a thread that has just ended
+            pass
+
+
 def _restore(peer, cpus: set | None) -> None:
     if cpus is None:
         return
-    for pid in (0, getattr(getattr(peer, "proc", None), "pid", None)):
+    for pid in (os.getpid(), getattr(getattr(peer, "proc", None), "pid", None)):
         if pid is not None:
             try:
-                os.sched_setaffinity(pid, cpus)
+                _pin_process(pid, cpus)
             except OSError:  # the worker has exited
                 pass
 

@@ -75,8 +75,7 @@ def run(args) -> int:
 
     from ..limits import check_run_size
     from ..report.outputs import check_output_dir
-    from ..simulation import simulate
-    from ..simulation.battery_estimate import battery_observer
+    from ..simulation import battery_observer, simulate
     from ..simulation.flight import require_a_solve, split_host_timing
     from ..simulation.manoeuvres import get_manoeuvre
     from ..simulation.plant_options import plant_setup

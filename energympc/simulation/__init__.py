@@ -15,6 +15,7 @@ One job per module:
 
 from ..vehicle.model import PI, param_vector
 from .actuators import CommandSanitiser, DelayLine, release_latency_s
+from .battery_estimate import BatteryObserver, battery_observer
 from .config import RunConfig, prepare_run
 from .loop import simulate
 from .plant import Plant, initial_state, plant_function
@@ -26,6 +27,8 @@ __all__ = [
     "Wind",
     "SimResult",
     "simulate",
+    "battery_observer",
+    "BatteryObserver",
     "initial_state",
     "summarise",
     "param_vector",

@@ -74,7 +74,9 @@ class BatteryObserver:
         self.samples, self.rejected, self.current_a = 0, 0, 0.0
 
     def start(self, t0_s: float, voltage_v: float, current_a: float) -> None:
-        """The plant's output at the start; the pre-roll's samples are drawn at it."""
+        """A new flight (reset) from the plant's output at the start; the pre-roll's samples
+        are drawn at it."""
+        self.reset()
         self.stream = SampleStream(self.pm, t0_s - PREROLL_S, seed=self.seed)
         self.stream.feed(t0_s - PREROLL_S, voltage_v, current_a)
         self.stream.feed(t0_s, voltage_v, current_a)
@@ -142,6 +144,25 @@ class BatteryObserver:
             "battery_samples": self.samples,
             "battery_samples_rejected": self.rejected,
         }
+
+
+class _Truth:
+    """No observer: the controller reads the plant's own battery state."""
+
+    def start(self, t0_s, voltage_v, current_a):
+        pass
+
+    def observe(self, t_s, voltage_v, current_a):
+        pass
+
+    def measure(self, t_s, x):
+        return x
+
+    def summary(self) -> dict:
+        return {}
+
+
+TRUTH = _Truth()
 
 
 def battery_observer(kind: str, params, *, seed: int = 0) -> BatteryObserver | None:

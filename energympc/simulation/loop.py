@@ -19,6 +19,7 @@ from ..control.protocol import Controller
 from ..control.reference import Reference
 from ..vehicle.parameters import Params
 from .actuators import CommandSanitiser, DelayLine, release_latency_s
+from .battery_estimate import TRUTH
 from .config import prepare_run
 from .plant import Plant
 from .records import ExceptionLog, PlantRecord, control_row
@@ -96,15 +97,13 @@ def simulate(
     wind_v = next_wind()
     out = plant.outputs(x, line.applied, wind_v)
     rec.put(0, x, line.applied, wind_v, *out)
-    if battery is not None:
-        battery.reset()
-        battery.start(0.0, out[1], out[0])
+    battery = battery or TRUTH  # the truth: the estimate's entries as the plant has them
+    battery.start(0.0, out[1], out[0])
     for k in range(cfg.n_steps):
         t = k * dt
         if k % cfg.ratio == 0:
             x_meas = x.copy() if measure is None else np.asarray(measure(t, x.copy()), float)
-            if battery is not None:
-                x_meas = battery.measure(t, x_meas)
+            x_meas = battery.measure(t, x_meas)
             u_cmd, info, wall_ms = _call(controller, t, x_meas, reference)
             u_cmd, sanitised = sanitise(u_cmd)
             # A controller that models its computation time reports when the command was
@@ -128,8 +127,7 @@ def simulate(
         wind_v = next_wind()
         out = plant.outputs(x, line.applied, wind_v)
         rec.put(k + 1, x, line.applied, wind_v, *out, ground)
-        if battery is not None:
-            battery.observe(t + dt, out[1], out[0])
+        battery.observe(t + dt, out[1], out[0])
         if not np.all(np.isfinite(x)):
             rec.truncate(k + 2)
             break
@@ -138,6 +136,5 @@ def simulate(
                           pd.DataFrame(controls), steps, cfg.plant_params, plant.energy_j,
                           position_tolerance_m, plant.max_impact_mps, plant.loss_j,
                           exceptions.entries())  # fmt: skip
-    if battery is not None:
-        res.metrics.update(battery.summary())
+    res.metrics.update(battery.summary())
     return res
