@@ -42,6 +42,7 @@ import argparse
 import contextlib
 import ctypes
 import fcntl
+import gc
 import hashlib
 import json
 import math
@@ -477,8 +478,13 @@ def serve(cache: Path, compile_flags: str) -> int:
         req = json.loads(line)
         cmd = req.get("cmd")
         try:
-            if cmd == "spin":
+            if cmd == "spin":  # the parent's timed replay: poll, and no garbage collection
                 lines.spin = bool(req.get("on"))
+                if lines.spin:
+                    gc.collect()
+                    gc.disable()
+                else:
+                    gc.enable()
                 _reply({"ok": True})
             elif cmd == "init":
                 t0 = time.perf_counter()

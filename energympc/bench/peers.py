@@ -31,6 +31,7 @@ guess converged by their own SQP.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import sys
@@ -307,10 +308,14 @@ def _replay(rti, peer, aco, states, reference, cfg, passes: int, config=None,
     times; per timed step: wall, C-only and thread CPU times [ms] of both, who went first, and
     the controls' largest difference."""
     rep = {k: [] for k in ("e_ms", "e_c", "e_cpu", "a_ms", "a_c", "a_cpu", "du", "e_first")}
-    peer.spin(spin)  # ``spin``: both wait for each other by polling (:func:`_place`)
+    peer.spin(spin)  # ``spin``: both wait for each other by polling (:func:`_place`) ...
+    if spin:  # ... and neither collects garbage meanwhile: here the garbage of parsing
+        gc.collect()  # acados's replies would be collected inside energympc's timed steps
+        gc.disable()  # (the worker stops its own collector with ``spin``)
     try:
         _replay_passes(rep, rti, peer, aco, states, reference, cfg, passes, config)
     finally:
+        gc.enable()
         peer.spin(False)
     return rep
 
