@@ -17,6 +17,7 @@ from energympc.estimation import (
     ArduPilotEstimator,
     BatteryEKF,
     BatteryEstimator,
+    EkfNoise,
     Px4Estimator,
     run,
 )  # fmt: skip
@@ -110,16 +111,20 @@ def test_ekf_equations_are_the_pack_model():
     m = PackModel(bp)
     for k in (0, 300, 999):
         r = truth.iloc[k]
-        x = [r.soc_pct, r.v_rc1_v, r.v_rc2_v, 1.0, 1.0, 0.0]
-        assert m.measure(x, r.current_a)[0] == pytest.approx(r.voltage_v, abs=1e-9)
+        x = [r.soc_pct, r.v_rc1_v, r.v_rc2_v, 1.0, 1.0, 0.0, r.current_a]
+        assert m.measure(x)[0] == pytest.approx(r.voltage_v, abs=1e-9)
 
 
 def test_ekf_converges_on_noise_free_measurements():
+    """From a start over 10 % off, on noise-free samples of a calibrated sensor and an exact
+    capacity, told so (bias and capacity priors tight). Left to learn them, the filter trades
+    capacity against bias even on perfect data (0.10 % here): that floor is the Monte Carlo's."""
     _, bp, hover = _setup()
     d = battery_draw(3, bp, hover, pm=PowerModule(**QUIET), capacity_error=0.0,
                      r0_range=(1.0, 1.0), bias_a=0.0)  # fmt: skip
     assert abs(d.initial_soc_guess_pct - d.truth["soc_pct"].iloc[0]) > 10
-    r = run(BatteryEKF(bp, initial_soc_pct=d.initial_soc_guess_pct), d.samples)
+    known = EkfNoise(initial_bias_std_a=0.01, capacity_uncertainty=0.001)
+    r = run(BatteryEKF(bp, initial_soc_pct=d.initial_soc_guess_pct, noise=known), d.samples)
     assert _rmse_after(d, r) < 0.1
 
 
@@ -133,7 +138,7 @@ def test_estimators_are_interchangeable():
         assert e.predict(5.0).soc_pct <= est.soc_pct
     # the EKF's record carries its uncertainty: the covariance, and the SOC / innovation stds
     est = BatteryEKF(bp, initial_soc_pct=80.0).update(0.0, 16.0, 1.0)
-    assert est.covariance.shape == (6, 6) and np.all(np.linalg.eigvalsh(est.covariance) > 0)
+    assert est.covariance.shape == (7, 7) and np.all(np.linalg.eigvalsh(est.covariance) > 0)
     assert est.soc_std_pct == pytest.approx(math.sqrt(est.covariance[0, 0]))
     assert est.innovation_std_v > 0.01 and len(est.v_rc_v) == 2 and est.capacity_scale == 1.0
 
@@ -180,17 +185,35 @@ def test_innovations_reported_and_ekf_consistent():
         assert out["px4"]["innovation_v"].notna().all()
         nis.append(r["nis"].iloc[100:].mean())
     assert 0.7 < np.mean(nis) < 1.5, nis
+    assert all(0.8 < v < 1.25 for v in nis), nis  # every flight, not only on average
 
 
 def test_ekf_beats_the_px4_baseline_by_half():
     ekf = np.mean([_rmse_after(*_pick(s, "ekf")) for s in SEEDS])
     px4 = np.mean([_rmse_after(*_pick(s, "px4")) for s in SEEDS])
     assert ekf <= 0.5 * px4, (ekf, px4)
+    for s in SEEDS:  # and on every flight (issue 19: "on the same flights")
+        e, p = _rmse_after(*_pick(s, "ekf")), _rmse_after(*_pick(s, "px4"))
+        assert e <= 0.5 * p, (s, e, p)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 19 target not reached yet: the EKF's SOC RMSE after "
-                   "60 s is 1.2-14.9 % on these draws (capacity +-15 % and a +-1 A bias are "
-                   "nearly unobservable together), see the report of Build 1")  # fmt: skip
+def test_ekf_does_not_learn_the_resistance_from_current_noise():
+    """At rest the current's scatter is the sensor's noise: the pack never saw it, so it says
+    nothing of R0 (a filter that regressed V on the noisy reading pulled s_R towards 0)."""
+    _, bp, _ = _setup()
+    t = np.arange(0.0, 60.0, 0.02)
+    truth = simulate_current_profile(bp, t, np.full(t.size, 0.5), soc0_pct=90.0)
+    ekf = BatteryEKF(bp, initial_soc_pct=80.0)
+    r = run(ekf, measure(truth, PowerModule(current_bias_a=0.5)))
+    assert abs(r["r0_scale"].iloc[-1] - 1.0) < 0.05
+    assert math.sqrt(ekf.P[3, 3]) > 0.5  # nothing learnt: its prior std (0.6) is kept
+    assert abs(r["soc_pct"].iloc[-1] - 90.0) < 1.5
+
+
+@pytest.mark.xfail(strict=True, reason="issue 19 target not reached: the EKF's SOC RMSE after 60 s "
+                   "is 0.36-2.5 % on these draws (seed 3: 2.5); capacity +-15 % and a +-1 A bias "
+                   "are told apart only by the OCV's shape: the causal Cramer-Rao bound of "
+                   "these flights is 0.3-0.96 % rms: none holds 1 % on every draw")  # fmt: skip
 def test_ekf_soc_rmse_after_60s_within_one_percent():
     worst = max(_rmse_after(*_pick(s, "ekf")) for s in SEEDS)
     assert worst <= 1.0, worst
