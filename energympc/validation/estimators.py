@@ -129,8 +129,11 @@ def _save(store: Path | None, key: str, done: dict) -> None:
 
 def _stats(values) -> dict:
     x = np.asarray(values, float)
+    # rms: the figure pooled over the draws (each draw weighted alike): for the SOC RMSEs, the
+    # RMSE of all the draws' samples together
     return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)),
-            "max": float(np.max(x)), "mean": float(np.mean(x))}  # fmt: skip
+            "max": float(np.max(x)), "mean": float(np.mean(x)),
+            "rms": float(np.sqrt(np.mean(x**2)))}  # fmt: skip
 
 
 def summarise(records: list, reserve_pct: float) -> dict:
@@ -156,6 +159,22 @@ def summarise(records: list, reserve_pct: float) -> dict:
                               SOC_RMSE_LIMIT_PCT))  # fmt: skip
         targets.append(target(name, "|remaining_time_error_pct| (every draw)", rem_max,
                               REMAINING_LIMIT_PCT))  # fmt: skip
+        targets.append(
+            target(
+                name,
+                "soc_rmse_after_60s_pct (pooled over the draws)",
+                f["soc_rmse_after_60s_pct"]["rms"],
+                SOC_RMSE_LIMIT_PCT,
+            )
+        )
+        targets.append(
+            target(
+                name,
+                "remaining_time_error_pct (RMS over the draws)",
+                f["remaining_time_error_pct"]["rms"],
+                REMAINING_LIMIT_PCT,
+            )
+        )
     targets.append(target("ekf", "mean soc_rmse_after_60s_pct ekf / px4", ratio, RATIO_LIMIT))
     seeds = [r["seed"] for r in records]
     return {
