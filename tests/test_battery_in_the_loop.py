@@ -146,7 +146,7 @@ def test_truth_is_the_run_without_an_observer():
 def test_uncertainty_widens_the_voltage_margin_and_a_reset_restores_it():
     _, prep = _prep()
     obs = BatteryObserver("ekf", prep.params)
-    obs.start(0.0, 15.6, 12.0)
+    obs.start(0.0, 15.6, 12.0, prep.x0)
     x = obs.measure(0.2, prep.x0)
     first = obs.margin_v
     assert math.isfinite(x[M.ISOC]) and first > 0.0

@@ -24,7 +24,10 @@ above the measured one. ``kind="truth"`` keeps the simulator's state (what
 every flight read before this issue).
 
 Before the control loop starts the power module has been running: the samples of the
-``PREROLL_S`` seconds before t = 0, at the initial state under the initial input, have arrived.
+``PREROLL_S`` seconds before t = 0 have arrived, taken while the vehicle sat on the pad (no
+current; the pack at its initial SOC, its RC pairs relaxed: V = n_s OCV(SOC_0)); the flights start
+airborne, so the load steps on at t = 0. (At a steady load an estimator cannot tell the
+resistance's drop from a lower SOC: a pre-roll at hover would leave it as unsure as its prior.)
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import math
 
 import numpy as np
 
-from ..battery import BatteryParams
+from ..battery import BatteryParams, thevenin
 from ..errors import InputError
 from ..estimation import ESTIMATORS
 from ..vehicle import model as M
@@ -73,12 +76,14 @@ class BatteryObserver:
         self.rows: list[tuple] = []
         self.samples, self.rejected, self.current_a = 0, 0, 0.0
 
-    def start(self, t0_s: float, voltage_v: float, current_a: float) -> None:
-        """A new flight (reset) from the plant's output at the start; the pre-roll's samples
-        are drawn at it."""
+    def start(self, t0_s: float, voltage_v: float, current_a: float, x0) -> None:
+        """A new flight (reset) from the plant's output at the start and its state ``x0``: the
+        pre-roll's samples are drawn at rest (module docstring)."""
         self.reset()
+        rest_v = self.bp.n_series * float(thevenin.ocv_cell_v(float(x0[M.ISOC]), self.bp))
         self.stream = SampleStream(self.pm, t0_s - PREROLL_S, seed=self.seed)
-        self.stream.feed(t0_s - PREROLL_S, voltage_v, current_a)
+        self.stream.feed(t0_s - PREROLL_S, rest_v, 0.0)
+        self.stream.feed(t0_s - 1e-9, rest_v, 0.0)  # the step to the load at take-off
         self.stream.feed(t0_s, voltage_v, current_a)
 
     def observe(self, t_s: float, voltage_v: float, current_a: float) -> None:
@@ -149,7 +154,7 @@ class BatteryObserver:
 class _Truth:
     """No observer: the controller reads the plant's own battery state."""
 
-    def start(self, t0_s, voltage_v, current_a):
+    def start(self, t0_s, voltage_v, current_a, x0):
         pass
 
     def observe(self, t_s, voltage_v, current_a):

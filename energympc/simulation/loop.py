@@ -98,7 +98,7 @@ def simulate(
     out = plant.outputs(x, line.applied, wind_v)
     rec.put(0, x, line.applied, wind_v, *out)
     battery = battery or TRUTH  # the truth: the estimate's entries as the plant has them
-    battery.start(0.0, out[1], out[0])
+    battery.start(0.0, out[1], out[0], x)
     for k in range(cfg.n_steps):
         t = k * dt
         if k % cfg.ratio == 0:

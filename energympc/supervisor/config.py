@@ -25,7 +25,8 @@ V_MARGIN_CELL_V = 0.05
 # the plan's nodes to rounding, and the trigger compares the same plan with "<".
 NMPC_HEADROOM_V = 0.005
 # keys of the primary controller's step info the supervisor passes through unchanged
-PRIMARY_KEYS = ("throttle_cap", "battery_slack_v", "battery_slack_a", "v_cell_plan_min")
+PRIMARY_KEYS = ("throttle_cap", "battery_slack_v", "battery_slack_a", "v_cell_plan_min",
+                "voltage_margin_v")  # fmt: skip
 
 
 @dataclass
