@@ -114,6 +114,24 @@ def test_user_capacity_wins_over_the_log(tmp_path, capsys):
     assert list(d["estimators"]) == ["ardupilot"]
 
 
+def test_pack_model_from_a_parameter_file(tmp_path, capsys):
+    """--params: the file's pack (its cells and capacity) is the estimators' model; an option
+    still wins over it."""
+    import yaml
+
+    from energympc.vehicle.parameters import load_params
+
+    pack = tmp_path / "pack.yaml"
+    params = load_params().replace(**{"battery.cells": 3, "battery.capacity_ah": 3.3})
+    pack.write_text(yaml.safe_dump(params.to_dict()))
+    p = _dataflash(tmp_path / "f.log", {"BATT_CAPACITY": 1000 * CAP_AH})
+    d = _json(capsys, ["estimate", str(p), "--params", str(pack), "--json"])
+    assert d["pack"] == {**d["pack"], "cells": 3, "capacity_ah": 3.3}
+    assert any(str(pack) in n for n in d["notes"])
+    d = _json(capsys, ["estimate", str(p), "--params", str(pack), "--capacity-ah", "2", "--json"])
+    assert d["pack"]["capacity_ah"] == 2.0
+
+
 def test_initial_soc_offset_starts_every_estimator_off(tmp_path, capsys):
     p = _dataflash(tmp_path / "f.log", {"BATT_CAPACITY": 1000 * CAP_AH})
     d = _json(capsys, ["estimate", str(p), "--cells", "3", "--initial-soc-offset", "30",

@@ -45,6 +45,10 @@ def add_arguments(p) -> None:
     p.add_argument("--initial-soc-offset", type=_offset, metavar="PCT",
                    help="start every estimator PCT %% SOC away from the coulomb reference's start "
                         "(default: each estimator's own start rule)")  # fmt: skip
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="parameter file whose battery section is the pack model (OCV, R0, RC, "
+                   "cells, capacity), e.g. one fit-battery --params wrote; default: the shipped "
+                   "pack with the log's cells and capacity")  # fmt: skip
     p.add_argument("--estimators", metavar="LIST", default=None,
                    help="comma-separated: ekf,px4,ardupilot (default all)")  # fmt: skip
     p.add_argument("--reserve-pct", type=nonneg_float, default=20.0, metavar="R",
@@ -66,7 +70,8 @@ def _check(args) -> None:
     from ..errors import InputError
 
     log_only = (("--cells", args.cells), ("--capacity-ah", args.capacity_ah),
-                ("--initial-soc-offset", args.initial_soc_offset))  # fmt: skip
+                ("--initial-soc-offset", args.initial_soc_offset),
+                ("--params", args.params))  # fmt: skip
     if args.monte_carlo is not None:
         if args.file is not None:
             raise InputError(f"{args.file}: --monte-carlo flies simulated draws; give a LOG or "
@@ -128,7 +133,7 @@ def run(args) -> int:
         check_output_dir(args.out, "--out")
     res = estimate_log(args.file, cells=args.cells, capacity_ah=args.capacity_ah,
                        initial_soc_offset_pct=args.initial_soc_offset, estimators=args.estimators,
-                       reserve_pct=args.reserve_pct)  # fmt: skip
+                       reserve_pct=args.reserve_pct, params_file=args.params)  # fmt: skip
     written = [str(p) for p in res.write(args.out)] if args.out else []
     if args.json:
         print_json({**res.as_dict(), "written": written})

@@ -302,9 +302,11 @@ def _trace(df: pd.DataFrame, ref: np.ndarray, table: pd.DataFrame) -> pd.DataFra
 
 def estimate_log(path: str | Path, *, cells: int | None = None, capacity_ah: float | None = None,
                  initial_soc_offset_pct: float | None = None, estimators=None,
-                 reserve_pct: float = 20.0) -> LogEstimates:  # fmt: skip
+                 reserve_pct: float = 20.0,
+                 params_file: str | None = None) -> LogEstimates:  # fmt: skip
     """Run ``estimators`` (names, or one comma-separated string; None: all) over the battery log
-    ``path`` (module docstring)."""
+    ``path`` (module docstring); ``params_file``: the pack model from that parameter file's
+    battery section (its cells and capacity unless ``cells`` / ``capacity_ah`` are given)."""
     from ..io import read_battery_log
 
     if estimators is not None and not isinstance(estimators, str):
@@ -317,7 +319,16 @@ def estimate_log(path: str | Path, *, cells: int | None = None, capacity_ah: flo
                          f"got {off:g}")  # fmt: skip
     src = str(path)
     df = read_battery_log(path)
-    st = log_settings(df, cells=cells, capacity_ah=capacity_ah, src=src)
+    base = None
+    if params_file is not None:
+        from ..vehicle.parameters import load_params
+
+        base = BatteryParams.from_params(load_params(params_file))
+        cells = base.n_series if cells is None else cells
+        capacity_ah = base.capacity_ah if capacity_ah is None else capacity_ah
+    st = log_settings(df, cells=cells, capacity_ah=capacity_ah, src=src, base=base)
+    if params_file is not None:
+        st.notes.append(f"pack model (OCV, R0, RC, cells, capacity) from {params_file}")
     ref, ref_info = coulomb_reference(df, st.pack)
     start, why = (None, "") if off is None else offset_start(float(ref[0]), float(off))
     if why:
