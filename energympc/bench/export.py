@@ -1,12 +1,16 @@
 """``energympc export-c DIR``: the embedded NMPC as a self-contained C99 project around the
 solver library's files (:mod:`energympc.solvers.library`): ``energympc_defaults.h/.c`` (tuning,
 limits, model parameters, the case), a Makefile and ``example_closed_loop.c``, which flies the
-report's benchmark case (:mod:`.case`) against the exported plant and writes a CSV."""
+report's benchmark case (:mod:`.case`) against the exported plant and writes a CSV; and the
+battery EKF (:mod:`energympc.solvers.ekf_c`) for the vehicle's pack with ``example_ekf.c``,
+which runs it over a samples CSV."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from ..battery import BatteryParams
+from ..solvers import ekf_c
 from ..solvers.library import STRICT_FLAGS, _static, project_files
 from ..vehicle import model as M
 from .case import benchmark_case
@@ -80,8 +84,9 @@ CC ?= gcc
 CFLAGS ?= -O2
 STRICT = {strict}
 OBJ = ems_model.o riccati.o qp.o rti.o ems_platform.o closed_loop.o energympc_defaults.o
+EKF_OBJ = ems_ekf_model.o ems_ekf.o ems_ekf_defaults.o
 
-all: example_closed_loop
+all: example_closed_loop example_ekf
 
 %.o: %.c $(wildcard *.h)
 \t$(CC) $(STRICT) $(CFLAGS) -c $< -o $@
@@ -92,11 +97,14 @@ libenergympc_nmpc.a: ems_model.o riccati.o qp.o rti.o ems_platform.o
 example_closed_loop: example_closed_loop.o $(OBJ)
 \t$(CC) $(CFLAGS) $(LDFLAGS) $^ -o $@ -lm
 
+example_ekf: example_ekf.o $(EKF_OBJ)
+\t$(CC) $(CFLAGS) $(LDFLAGS) $^ -o $@ -lm
+
 run: example_closed_loop
 \t./example_closed_loop closed_loop.csv
 
 clean:
-\trm -f *.o *.a example_closed_loop closed_loop.csv
+\trm -f *.o *.a example_closed_loop example_ekf closed_loop.csv
 
 .PHONY: all run clean
 """
@@ -117,6 +125,11 @@ def export_project(directory, cfg=None, params=None, constraints=None) -> list[P
     files = project_files(ocp)
     files.update(defaults_files(ocp, cfg, params, constraints, case))
     files["example_closed_loop.c"] = _static("example_closed_loop.c")
+    # the battery EKF (issue 19, Build 6) for the vehicle's pack, and its example
+    bp = BatteryParams.from_params(params)
+    files.update(ekf_c.project_files(len(bp.rc)))
+    files.update(ekf_c.defaults_files(bp))
+    files["example_ekf.c"] = _static("example_ekf.c")
     files["Makefile"] = MAKEFILE.format(strict=STRICT_FLAGS)
     with staged_folder(directory) as tmp:  # all the project or none of it
         for name, text in files.items():

@@ -72,6 +72,8 @@ R0_SCALE_RANGE = (0.05, 20.0)
 CAPACITY_SCALE_RANGE = (0.2, 5.0)
 #: at most this many relinearisations of the iterated correction (it stops when SOC settles)
 ITERATIONS = 8
+#: ... and it stops when an iteration moves SOC by less than this [%]
+SOC_SETTLED_PCT = 1e-4
 #: the pack current's prior before the first sample [A] (the first reading then sets it)
 INITIAL_CURRENT_STD_A = 100.0
 #: iterate the correction while SOC std [%] or the innovation's NIS is above these
@@ -255,7 +257,7 @@ class BatteryEKF:
             K = keep * (P @ H) / (float(H @ P @ H) + R)
             x_new = x + K * (voltage_v - h - H @ (x - xj))
             x_new[0] = min(max(x_new[0], 0.0), 100.0)
-            done = abs(x_new[0] - xj[0]) < 1e-4
+            done = abs(x_new[0] - xj[0]) < SOC_SETTLED_PCT
             xj = x_new
             if done:
                 break
