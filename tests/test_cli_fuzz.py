@@ -340,9 +340,13 @@ def cheap_runs():
                (bound, "solve_bound", stop), (plots, "save_run_plots", quick_plots),
                (builders, "build_nmpc", reused_nmpc)]  # fmt: skip
     try:
+        import energympc.bench.peers as peers
         import energympc.commands.bench as bench
 
-        patches.append((bench, "run_bench", stop))
+        # the benchmarks themselves, once their options are parsed: minutes each (a fuzzed
+        # --peers ran acados's whole sweep)
+        patches += [(bench, "run_bench", stop), (bench, "state_count_section", stop),
+                    (peers, "run_peer_case", stop)]  # fmt: skip
     except ImportError:  # pragma: no cover
         pass
     try:
