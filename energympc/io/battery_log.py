@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
+from .files import read_input_bytes
 from .log_params import ardupilot_battery_params, px4_battery_params
 
 GAP_FACTOR, GAP_MIN_S = 10.0, 5.0  # a gap: 10 sample periods and at least 5 s
@@ -36,15 +37,7 @@ PX4_NO_CURRENT = -0.5  # PX4 logs current_a = -1 when the pack has no current se
 
 
 def _kind(p: Path) -> str:
-    try:
-        with open(p, "rb") as fh:
-            head = fh.read(4096)
-    except FileNotFoundError:
-        raise InputError(f"{p}: file not found") from None
-    except OSError as e:
-        raise InputError(f"{p}: cannot read ({e.__class__.__name__})") from None
-    if not head:
-        raise InputError(f"{p}: file is empty")
+    head = read_input_bytes(p, p, 4096)
     if head.startswith(b"ULog\x01\x12\x35"):
         return "ulog"
     from .dataflash import is_text_dataflash

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .files import read_input_bytes
 
 _HEAD = b"\xa3\x95"
 # DataFlash format character -> (struct code, multiplier applied by readers)
@@ -92,12 +93,7 @@ def _open(path: Path, src):
     """DFReader for a .bin or text .log; one-line InputError on anything unreadable."""
     from pymavlink import DFReader
 
-    try:
-        head = path.read_bytes()[:4096]
-    except OSError as e:
-        raise InputError(f"{src}: cannot read ({e.__class__.__name__})") from None
-    if not head:
-        raise InputError(f"{src}: file is empty (expected an ArduPilot DataFlash log)")
+    head = read_input_bytes(path, src, 4096, what="an ArduPilot DataFlash log")
     text = is_text_dataflash(head)
     if not text and _HEAD not in head:
         raise InputError(

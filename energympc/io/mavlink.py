@@ -42,6 +42,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
+from .files import read_input_bytes
 from .log_params import LogBatteryParams, ardupilot_battery_params, px4_battery_params
 
 HEARTBEAT, SYS_STATUS, PARAM_VALUE, SERVO_OUTPUT_RAW = 0, 1, 22, 36
@@ -132,14 +133,7 @@ def is_tlog(head: bytes) -> bool:
 
 def _tlog_records(path: Path, src, wanted, warnings) -> tuple[list, dict]:
     """((t [s, from the first stamp], message) of the ``wanted`` message ids, counts by id)."""
-    try:
-        buf = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{src}: file not found") from None
-    except OSError as e:
-        raise InputError(f"{src}: cannot read ({e.__class__.__name__})") from None
-    if not buf:
-        raise InputError(f"{src}: file is empty")
+    buf = read_input_bytes(path, src)
     if not is_tlog(buf[:4096]):
         raise InputError(
             f"{src}: not a MAVLink telemetry log (expected a .tlog: each MAVLink frame preceded "

@@ -56,24 +56,14 @@ static double model_ocv_cell(ems_ekf *e, double soc_pct) {
 
 static double clamp(double v, double lo, double hi) { return v < lo ? lo : (v > hi ? hi : v); }
 
-/* C = A B (NX x NX) */
-static void matmul(const double *A, const double *B, double *C) {
+/* C = A B, or A B' with bt (NX x NX): B's entry (k, c) is at B[k NX + c], or B[c NX + k] */
+static void matmul(const double *A, const double *B, double *C, int bt) {
   int r, c, k;
+  const int sk = bt ? 1 : NX, sc = bt ? NX : 1;
   for (r = 0; r < NX; ++r)
     for (c = 0; c < NX; ++c) {
       double s = 0.0;
-      for (k = 0; k < NX; ++k) s += A[r * NX + k] * B[k * NX + c];
-      C[r * NX + c] = s;
-    }
-}
-
-/* C = A B' */
-static void matmul_t(const double *A, const double *B, double *C) {
-  int r, c, k;
-  for (r = 0; r < NX; ++r)
-    for (c = 0; c < NX; ++c) {
-      double s = 0.0;
-      for (k = 0; k < NX; ++k) s += A[r * NX + k] * B[c * NX + k];
+      for (k = 0; k < NX; ++k) s += A[r * NX + k] * B[k * sk + c * sc];
       C[r * NX + c] = s;
     }
 }
@@ -96,8 +86,8 @@ static void joseph(double *P, const double *K, const double *H, double R) {
   int r, c;
   for (r = 0; r < NX; ++r)
     for (c = 0; c < NX; ++c) A[r * NX + c] = (r == c ? 1.0 : 0.0) - K[r] * H[c];
-  matmul(A, P, AP);
-  matmul_t(AP, A, Q);
+  matmul(A, P, AP, 0);
+  matmul(AP, A, Q, 1);
   for (r = 0; r < NX; ++r)
     for (c = 0; c < NX; ++c) Q[r * NX + c] += K[r] * K[c] * R;
   for (r = 0; r < NX; ++r)
@@ -118,8 +108,8 @@ static void predict_parts(ems_ekf *e, double dt_s, double *f, double *Pp, double
   q[IQ] = NZ(CAPACITY_WALK_PER_S) * dt_s;
   q[IB] = NZ(BIAS_WALK_A2_PER_S) * dt_s;
   q[II] = 0.0;
-  matmul(F, e->P, FP);
-  matmul_t(FP, F, Pp);
+  matmul(F, e->P, FP, 0);
+  matmul(FP, F, Pp, 1);
   for (r = 0; r < NX; ++r) {
     Pp[r * NX + r] += q[r];
     for (c = 0; c < NX; ++c) {
@@ -336,7 +326,7 @@ int ems_ekf_update(ems_ekf *e, double t_s, double voltage_v, double current_a,
   Rv = NZ(VOLTAGE_NOISE_V) * NZ(VOLTAGE_NOISE_V) +
        NZ(VOLTAGE_RESOLUTION_V) * NZ(VOLTAGE_RESOLUTION_V) / 12.0;
   h = model_measure(e, x, H, Hxx);
-  matmul(Hxx, P, HP);
+  matmul(Hxx, P, HP, 0);
   for (r = 0; r < NX; ++r) tr += HP[r * NX + r];
   for (r = 0; r < NX; ++r)
     for (c = 0; c < NX; ++c) sq += HP[r * NX + c] * HP[c * NX + r];
