@@ -162,8 +162,8 @@ def test_uncertainty_widens_the_voltage_margin_and_a_reset_restores_it():
             cfg = NMPCConfig.from_constraints().replace(v_min_cell_v=3.355)
             self.cfg, self.name, self.calls = cfg, "nmpc", []
 
-        def update_tuning(self, **kw):
-            self.cfg = self.cfg.replace(**kw)
+        def set_v_min_cell_v(self, v):
+            self.cfg = self.cfg.replace(v_min_cell_v=v)
 
         def reset(self, x0=None, t0=0.0):
             pass
@@ -187,6 +187,7 @@ def test_same_seed_same_flight_other_seed_other_samples():
     a, _, _ = _fly("ekf", seed=0)
     b, _, _ = _fly("ekf", seed=0)
     c, _, _ = _fly("ekf", seed=1)
+
     def flown(m):  # the host's timings apart (they are not part of the flight)
         return {k: v for k, v in m.items() if k not in HOST_KEYS}
 

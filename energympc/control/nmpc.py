@@ -199,6 +199,15 @@ class NMPCController:
             self._prepare_limits()
         self._push_config()
 
+    def set_v_min_cell_v(self, v_min_cell_v: float) -> None:
+        """The cell-voltage limit [V] alone, every step if need be: the embedded RTI's QP rows
+        are set in place (``update_tuning`` would push the whole configuration into C)."""
+        if not (self._c_rti and not self._dirty and math.isfinite(v_min_cell_v)):
+            self.update_tuning(v_min_cell_v=v_min_cell_v)
+            return
+        self.cfg = dataclasses.replace(self.cfg, v_min_cell_v=float(v_min_cell_v))
+        self.solver.set_battery_limits(self.cfg)
+
     def reset(self, x0=None, t0: float = 0.0) -> None:
         self._dirty = True
         if self._c_rti:

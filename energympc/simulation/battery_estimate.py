@@ -196,15 +196,15 @@ class VoltageMargin:
         """A new run starts at the base limit (a controller reused across runs keeps none of
         the last run's margin)."""
         if self._set != self.v_min_base:
-            self.inner.update_tuning(v_min_cell_v=self.v_min_base)
+            self.inner.set_v_min_cell_v(self.v_min_base)
             self._set = self.v_min_base
         self.inner.reset(x0, t0)
 
     def step(self, t: float, x: np.ndarray, reference):
         target = self.v_min_base + self.observer.margin_v
-        # the C loop is reconfigured only when the limit moves by more than 0.1 mV
+        # the QP's rows are set again only when the limit moves by more than 0.1 mV
         if math.isfinite(self.v_min_base) and abs(target - self._set) > 1e-4:
-            self.inner.update_tuning(v_min_cell_v=target)
+            self.inner.set_v_min_cell_v(target)
             self._set = target
         u, info = self.inner.step(t, x, reference)
         info["voltage_margin_v"] = self._set - self.v_min_base if math.isfinite(

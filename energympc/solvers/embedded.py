@@ -378,13 +378,17 @@ class RTISolver:
         self._check(lib.ems_set_options(m, int(cold_iterations), float(tol)), "ems_set_options")
         self._check(lib.ems_set_qp_options(m, int(max_qp_iter), float(qp_tol),
                                            max(cfg.hess_reg, 1e-12)), "qp options")  # fmt: skip
+        self.set_battery_limits(cfg)
+        self._check(lib.ems_set_max_plan_age(m, cfg.plan_age_limit_s), "ems_set_max_plan_age")
+
+    def set_battery_limits(self, cfg: NMPCConfig) -> None:
+        """The QP's cell-voltage and current rows alone (what a per-step margin changes)."""
         self._check(
-            lib.ems_set_battery_limits(
-                m, cfg.v_min_cell_v, cfg.i_max_a, cfg.battery_l1, cfg.battery_l2
+            self.lib.ems_set_battery_limits(
+                self.mem, cfg.v_min_cell_v, cfg.i_max_a, cfg.battery_l1, cfg.battery_l2
             ),
             "ems_set_battery_limits",
         )
-        self._check(lib.ems_set_max_plan_age(m, cfg.plan_age_limit_s), "ems_set_max_plan_age")
 
     def reset(self) -> None:
         self.lib.ems_reset(self.mem)
