@@ -346,6 +346,7 @@ def cheap_runs():
         # the benchmarks themselves, once their options are parsed: minutes each (a fuzzed
         # --peers ran acados's whole sweep)
         patches += [(bench, "run_bench", stop), (bench, "state_count_section", stop),
+                    (bench, "instructions_section", stop),
                     (peers, "run_peer_case", stop)]  # fmt: skip
     except ImportError:  # pragma: no cover
         pass

@@ -7,7 +7,8 @@ constraints.yaml; closed loop at 50 Hz for 3 s on the simulator (200 Hz plant, i
 delay) with IPOPT warm, the embedded SQP converged and the embedded RTI (IPOPT cold: solves
 timed at every 10th state of the warm loop, or a full closed loop with ``full``); then an RTI
 horizon sweep N in :data:`SWEEP` (H = 2 s); then the state-count comparison
-(:mod:`.state_count`) and the supervisor's own work (:mod:`.overhead`). Closed-loop cost, the
+(:mod:`.state_count`), the supervisor's own work (:mod:`.overhead`) and the exported
+controller's instructions per period (:mod:`.instructions`). Closed-loop cost, the
 same for every solver: sum over plant samples of dt * l(x, u) plus mayer_factor * l_nc(x_end)
 (:func:`energympc.control.nmpc.closed_loop_cost`). Times are wall times of the controller's step
 (Python included), measured side by side on this machine.
@@ -22,6 +23,7 @@ import numpy as np
 
 from ..vehicle.model import IP, IQ, NX_BASE
 from .case import benchmark_case, recovery_time_s
+from .instructions import instructions_section
 from .overhead import supervisor_overhead
 from .state_count import state_count_section
 
@@ -193,6 +195,7 @@ def run_bench(quick: bool = False, duration: float | None = None, full: bool = F
     result.update(state_count_section(quick, duration, rounds))
     result["supervisor"] = supervisor_overhead(params, T)
     result["supervisor_own_median_ms"] = result["supervisor"]["supervisor_own"]["median_ms"]
+    result.update(instructions_section(quick, duration))  # the exported controller's count
     result["wall_s"] = time.perf_counter() - t_start
     # the machine may be shared: the load tells how much the wall-clock tails can be trusted
     result["load_average_1min"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None

@@ -2,7 +2,9 @@
 IPOPT warm and cold, the embedded SQP converged and the embedded RTI in closed loop, an RTI
 horizon sweep, the OCP's state count and the supervisor's own work
 (:func:`energympc.bench.solvers.run_bench`; ``--battery-states``: the state count alone,
-:mod:`energympc.bench.state_count`; ``--peers``: beside acados, :mod:`energympc.bench.peers`).
+:mod:`energympc.bench.state_count`; ``--peers``: beside acados, :mod:`energympc.bench.peers`;
+``--instructions``: the exported controller's instructions per period alone, counted with
+valgrind, :mod:`energympc.bench.instructions`).
 Times are wall times of the controller's step (Python included), measured side by side on this
 machine.
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..bench.instructions import instructions_section
 from ..bench.solvers import run_bench
 from ..bench.state_count import state_count_section
 from ._common import positive_float, positive_int, print_json
@@ -32,6 +35,10 @@ def add_arguments(p):
     p.add_argument("--rounds", type=positive_int, default=None,
                    help="closed-loop rounds of the state-count comparison (default 2; "
                         "--quick: 1)")  # fmt: skip
+    p.add_argument("--instructions", action="store_true",
+                   help="only the exported C controller's instructions per control period "
+                        "(EKF + NMPC step; valgrind's callgrind) on the benchmark flight and a "
+                        "faulted one")  # fmt: skip
     p.add_argument("--peers", action="store_true",
                    help="only the side-by-side run against acados SQP-RTI on the identical OCP: "
                         "17 QP configurations swept (--quick: 3), then head to head with the "
@@ -75,6 +82,8 @@ def format_table(r: dict) -> str:
         "",
         format_supervisor(r["supervisor"]),
         "",
+        format_instructions(r),
+        "",
         f"wall {r['wall_s']:.1f} s, load average {r['load_average_1min']} (on 2 cores, above 2 "
         "the wall-clock tails include preemption by other processes)",
     ]
@@ -87,6 +96,37 @@ def format_supervisor(sv: dict) -> str:
             f"{o['median_ms']:.3f} ms, p90 {o['p90_ms']:.3f}, p99 {o['p99_ms']:.3f} (target "
             f"{sv['target_own_median_ms']:g} ms); the NMPC step {n['median_ms']:.3f} ms median, "
             f"ratio {sv['ratio_own_to_nmpc_median']:.2f}")  # fmt: skip
+
+
+def format_instructions(r: dict) -> str:
+    """The instruction counts per control period (one line without valgrind)."""
+    c = r["controller_instructions"]
+    if r["controller_instructions_max"] is None:
+        return f"controller instructions per period: none ({c['note']})"
+    lines = [f"exported controller's instructions per control period (EKF + NMPC step; "
+             f"{c['build']}; {c['duration_s']:g} s flights):",
+             f"{'flight':<9}{'periods':>8}{'median':>12}{'p99':>13}{'max':>14}{'warm max':>12}"
+             f"{'cold starts':>12}"]  # fmt: skip
+    for name, f in c["flights"].items():
+        lines.append(
+            f"{name:<9}{f['periods']:>8d}{f['median']:>12.4g}{f['p99']:>13.4g}"
+            f"{f['max']:>14.4g}{(f['warm'] or {}).get('max', 0):>12.4g}{f['cold_starts']:>12d}"
+        )
+    lines.append(
+        f"max {r['controller_instructions_max']:.4g} against the budget "
+        f"{c['budget_instructions']:.0e} (20 ms at 1 GHz, 1 instruction/cycle, 4x "
+        f"margin): {'within' if c['within_budget'] else 'OVER'}; the header's worst "
+        f"case priced at the measured units {c['header_worst_case_estimate']:.3g}"
+    )
+    return "\n".join(lines)
+
+
+def note_instructions(r: dict, json: bool) -> None:
+    """Without a count (no valgrind), the reason in one line on stderr beside the JSON."""
+    import sys
+
+    if json and r["controller_instructions_max"] is None:
+        print(f"energympc bench: {r['controller_instructions']['note']}", file=sys.stderr)
 
 
 def format_state_count(c: dict) -> str:
@@ -150,6 +190,11 @@ def run(args) -> int:
         for path in paths:
             if not args.json:
                 print(f"wrote {path}")
+    if args.instructions:
+        r = instructions_section(args.quick, args.duration)
+        print_json(r) if args.json else print(format_instructions(r))
+        note_instructions(r, args.json)
+        return 0
     if args.battery_states:
         r = state_count_section(args.quick, args.duration, args.rounds)
         print_json(r) if args.json else print(format_state_count(r["battery_state_count"]))
@@ -159,4 +204,5 @@ def run(args) -> int:
         print_json(r)
     else:
         print(format_table(r))
+    note_instructions(r, args.json)
     return 0
