@@ -358,12 +358,16 @@ def cheap_runs():
         pass
     # the endurance integrations, the PyBaMM cross-check and the C export: after their inputs
     # were checked (the SOC and reserve checks run first in every endurance entry point)
+    # and the open-loop optimum's NLP, once the command checked its options (a fuzzed
+    # `optimum --nodes 900` built and solved a 900-interval NLP: two minutes of the suite)
     import energympc.bench.export as export
     import energympc.studies.endurance as endurance
+    import energympc.studies.optimum as optimum
     import energympc.validation.pybamm_reference as pybamm_ref
 
     patches += [(endurance, "_steady", stop), (endurance, "simulated_hover_endurance", stop),
                 (pybamm_ref, "validate_against_pybamm", stop),
+                (optimum, "OptimumNLP", stop), (optimum, "solve_optimum", stop),
                 (export, "export_project", stop)]  # fmt: skip
     saved = [(m, n, getattr(m, n)) for m, n, _ in patches if hasattr(m, n)]
     for m, n, f in patches:
