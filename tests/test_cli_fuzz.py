@@ -369,6 +369,7 @@ def cheap_runs():
                 (pybamm_ref, "validate_against_pybamm", stop),
                 (optimum, "OptimumNLP", stop), (optimum, "solve_optimum", stop),
                 (export, "export_project", stop)]  # fmt: skip
+    patches += _link_patches(stop)
     saved = [(m, n, getattr(m, n)) for m, n, _ in patches if hasattr(m, n)]
     for m, n, f in patches:
         if hasattr(m, n):
@@ -378,6 +379,15 @@ def cheap_runs():
     finally:
         for m, n, f in saved:
             setattr(m, n, f)
+
+
+def _link_patches(stop) -> list:
+    """fly and sitl stop once their options and files are checked: the link itself waits for
+    a peer in real time (and may change the process's scheduling)."""
+    import energympc.link.fly as link_fly
+    import energympc.link.sitl as link_sitl
+
+    return [(link_fly, "run_flight", stop), (link_sitl, "run_vehicle", stop)]
 
 
 def _snapshot(ws: Path) -> dict:

@@ -84,7 +84,7 @@ def load_samples(
             raise InputError(f"{p}: key 'kind': expected 'current' for fit-current, got {exp.kind}")
         return samples_from_experiment(exp), []
     rng = tuple(esc_range_us) if esc_range_us is not None else (1000.0, 2000.0)
-    if not columns and _kind(p) in ("ulog", "dataflash", "tlog"):
+    if not columns and _kind(p) in ("ulog", "dataflash", "tlog", "ros2bag"):
         log = read_battery_log(p, esc_range_us=esc_range_us)
         warnings = list(log.attrs["warnings"])
         if "throttle" not in log:

@@ -18,6 +18,9 @@ the log carries (:class:`.log_params.LogBatteryParams`). Sources (by content, th
 - ArduPilot DataFlash, binary or text (:mod:`.dataflash`): BAT or CURR; throttle from RCOU/CTUN.
 - MAVLink telemetry (:mod:`.mavlink`), a .tlog or a live URL (``udpin:0.0.0.0:14550``):
   BATTERY_STATUS, else SYS_STATUS; throttle from SERVO_OUTPUT_RAW; PARAM_VALUE for the settings.
+- A ROS 2 bag of the PX4 topics (:mod:`.px4_bag`; ``energympc fly/sitl --record``): its folder
+  or .mcap file; ``battery_status``, throttle from ``actuator_motors``, cells and capacity from
+  ``battery_status``.
 - A bench CSV: Tyto/RCbenchmark export (detected), or any CSV with ``columns`` mapping.
 """
 
@@ -37,9 +40,15 @@ PX4_NO_CURRENT = -0.5  # PX4 logs current_a = -1 when the pack has no current se
 
 
 def _kind(p: Path) -> str:
+    from .px4_bag import bag_root, is_mcap
+
+    if bag_root(p) is not None:  # a ROS 2 bag's folder (or a file of it)
+        return "ros2bag"
     head = read_input_bytes(p, p, 4096)
     if head.startswith(b"ULog\x01\x12\x35"):
         return "ulog"
+    if is_mcap(head):
+        return "ros2bag"
     from .dataflash import is_text_dataflash
 
     if is_text_dataflash(head) or head.startswith(b"\xa3\x95\x80"):
@@ -314,6 +323,20 @@ def read_mavlink_battery(source, src, esc_range_us, user_range) -> pd.DataFrame:
     return df
 
 
+def read_ros2_battery(p: Path, src) -> pd.DataFrame:
+    """A ROS 2 bag of the PX4 topics (:mod:`.px4_bag`: battery_status, actuator_motors)."""
+    from .px4_bag import read_bag_battery
+
+    d = read_bag_battery(p, src)
+    warnings = d["warnings"]
+    thr = None if d["throttle"] is None else hold(*d["throttle"], d["t_s"])
+    df = finish(d["t_s"], d["voltage_v"], d["current_a"], mah=d["discharged_mah"], throttle=thr,
+                src=src, warnings=warnings, origin="battery_status")  # fmt: skip
+    df.attrs["warnings"] = warnings
+    df.attrs["log_params"] = d["log_params"]
+    return df
+
+
 _GUESS = {  # canonical -> (name test on the normalised header without its unit, SI unit)
     "t_s": (
         lambda n: n in ("time", "t", "timestamp", "time_s", "elapsed") or n.startswith("time"),
@@ -417,6 +440,8 @@ def read_battery_log(
     rng = tuple(esc_range_us) if user else (1000.0, 2000.0)
     if kind == "tlog":
         df = read_mavlink_battery(p, src, rng, user)
+    elif kind == "ros2bag":
+        df = read_ros2_battery(p, src)
     elif kind == "ulog":
         df = read_ulog_battery(p, src, rng)
     elif kind == "dataflash":
