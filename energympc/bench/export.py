@@ -3,14 +3,18 @@ solver library's files (:mod:`energympc.solvers.library`): ``energympc_defaults.
 limits, model parameters, the case), a Makefile and ``example_closed_loop.c``, which flies the
 report's benchmark case (:mod:`.case`) against the exported plant and writes a CSV; and the
 battery EKF (:mod:`energympc.solvers.ekf_c`) for the vehicle's pack with ``example_ekf.c``,
-which runs it over a samples CSV."""
+which runs it over a samples CSV; and the supervisor's decision logic
+(:mod:`energympc.solvers.supervisor_c`, :mod:`energympc.solvers.pid_c`:
+``libenergympc_supervisor.a``)."""
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
 from ..battery import BatteryParams
-from ..solvers import ekf_c
+from ..control.pid import PIDGains
+from ..solvers import ekf_c, pid_c, supervisor_c
 from ..solvers.library import STRICT_FLAGS, _static, project_files
 from ..vehicle import model as M
 from .case import benchmark_case
@@ -85,13 +89,17 @@ CFLAGS ?= -O2
 STRICT = {strict}
 OBJ = ems_model.o riccati.o qp.o rti.o ems_platform.o closed_loop.o energympc_defaults.o
 EKF_OBJ = ems_ekf_model.o ems_ekf.o ems_ekf_defaults.o
+SUP_OBJ = ems_supervisor.o ems_pid_model.o ems_pid.o
 
-all: example_closed_loop example_ekf
+all: example_closed_loop example_ekf libenergympc_supervisor.a
 
 %.o: %.c $(wildcard *.h)
 \t$(CC) $(STRICT) $(CFLAGS) -c $< -o $@
 
 libenergympc_nmpc.a: ems_model.o riccati.o qp.o rti.o ems_platform.o
+\t$(AR) rcs $@ $^
+
+libenergympc_supervisor.a: $(SUP_OBJ)
 \t$(AR) rcs $@ $^
 
 example_closed_loop: example_closed_loop.o $(OBJ)
@@ -130,6 +138,9 @@ def export_project(directory, cfg=None, params=None, constraints=None) -> list[P
     files.update(ekf_c.project_files(len(bp.rc)))
     files.update(ekf_c.defaults_files(bp))
     files["example_ekf.c"] = _static("example_ekf.c")
+    # the supervisor's decision logic (issue 20, Build 1): the mode machine and the PID fallback
+    files.update(supervisor_c.project_files())
+    files.update(pid_c.project_files(tuple(f.name for f in fields(PIDGains))))
     files["Makefile"] = MAKEFILE.format(strict=STRICT_FLAGS)
     with staged_folder(directory) as tmp:  # all the project or none of it
         for name, text in files.items():

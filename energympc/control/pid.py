@@ -35,39 +35,27 @@ channels (dR, dP, dFdiff) switch to the PID's feedback at once: fading in the pr
 controller's last gimbal command would replay it open loop, and taken over in the middle of an
 aggressive manoeuvre (a 2 m relocation under a +15 % mass error) that replay tipped the vehicle
 over, where the immediate switch recovers it.
+
+The cascade, its anti-windup and the hand-over are ``ems_pid.c`` (:mod:`energympc.solvers.pid_c`),
+the code the exported C project flies; this class keeps what is not the PID's own: the delay
+prediction (:class:`energympc.control.delay.DelayCompensator`, the commands in flight) and the
+reference (a :class:`~.reference.Reference`, evaluated at the time the command acts).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
+from types import SimpleNamespace
 
 import numpy as np
 
 from ..errors import InputError
-from ..vehicle import quaternion as quat
-from ..vehicle.model import (
-    IDF,
-    IDFDIFF,
-    IP,
-    IQ,
-    IV,
-    IW,
-    NU,
-    PI,
-    diff_torque,
-    get_model,
-    hover_trim,
-    param_vector,
-    propulsion_commands,
-    servo_for_angles,
-    thrust_magnitude,
-)
+from ..solvers.pid_c import PidC
+from ..vehicle.model import NU, PI, hover_trim, param_vector
 from ..vehicle.parameters import Constraints, Params, load_constraints, load_params
 from .delay import DelayCompensator
 from .reference import Reference
-
-E3 = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass
@@ -100,6 +88,16 @@ class PIDGains:
     i_zone_z_m: float = 0.6
     handover_tau_s: float = 0.3  # fade of the throttle residual after a hand-over [s]
 
+    def vector(self) -> list[float]:
+        """The gains in the order of their fields: the C's gains vector (the EMS_PID_G_*
+        indices of energympc_pid_dims.h, generated from the fields' names)."""
+        g = self
+        return [g.kp_xy, g.kp_z, g.kv_xy, g.kv_z, g.ki_xy, g.ki_z, g.i_max_xy_mps2, g.i_max_z_mps2,
+                g.v_max_xy_mps, g.v_max_z_mps, g.a_max_down_mps2, g.tilt_max_deg, g.kq_xy, g.kq_z,
+                g.rate_max_xy_radps, g.rate_max_z_radps, g.kw_xy, g.kw_z, g.kwi_xy, g.kwi_z,
+                g.iw_max_radps2, g.thrust_min_frac, g.i_zone_xy_m, g.i_zone_z_m,
+                g.handover_tau_s]  # fmt: skip
+
     @classmethod
     def from_dict(cls, d: dict, source: str = "pid gains") -> PIDGains:
         names = {f.name for f in fields(cls)}
@@ -115,16 +113,6 @@ class PIDGains:
                 raise InputError(f"{source}: gain '{k}': expected a finite number >= 0, got {v!r}")
             out[k] = fv
         return cls(**out)
-
-
-@dataclass
-class _State:
-    i_v: np.ndarray = field(default_factory=lambda: np.zeros(3))  # velocity PI [m/s^2]
-    i_w: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rate PI [rad/s^2]
-    t_last: float | None = None
-    tz_prev: float = 0.0
-    bump: np.ndarray = field(default_factory=lambda: np.zeros(NU))
-    t_bump: float = 0.0
 
 
 class CascadedPID:
@@ -159,23 +147,39 @@ class CascadedPID:
         self.lo = np.asarray(self.constraints.u_lower, float)
         self.hi = np.asarray(self.constraints.u_upper, float)
         self.delay_s = self.params.input_delay_s if delay_s is None else float(delay_s)
-        self.period_s = 1.0 / control_rate_hz
         self.predict_delay = predict_delay and self.delay_s > 0
         self.mass = self.pv[PI["mass_kg"]]
         self.g = self.pv[PI["gravity_mps2"]]
         self.J = np.array([self.pv[PI["jxx"]], self.pv[PI["jyy"]], self.pv[PI["jzz"]]])
-        self.rz = self.pv[PI["rz_m"]]
         self.u_trim = np.clip(hover_trim(self.pv), self.lo, self.hi)
-        self._model = get_model()
         # the one delay predictor (energympc.control.delay): commands in flight over [t, t + delay]
         self._delay = DelayCompensator(self.params, self.delay_s)
-        self._s = _State()
+        self._c = PidC(self.gains, self.pv, self.lo, self.hi, self.u_trim, self.delay_s,
+                       self.predict_delay, 1.0 / control_rate_hz)  # fmt: skip
+        c = self._c
+        # the step's call, looked up once (the pointers of its buffers after the time)
+        self._step_c = c.lib.ems_pid_step
+        self._step_args = (c.p["xs"], c.p["ref"], c.p["a_ref"], c.p["u"], c.p["info"])
         self._delay.reset(self.u_trim)
+
+    @property
+    def period_s(self) -> float:
+        """The call period [s]: 1 / control_rate_hz, then the measured one."""
+        c = self._c
+        c.lib.ems_pid_binding_state(c.ptr, c.p["state"])
+        return float(c.state[6])
+
+    @property
+    def _s(self) -> SimpleNamespace:
+        """The integrators: i_v (velocity PI) [m/s^2], i_w (rate PI) [rad/s^2] (copies)."""
+        c = self._c
+        c.lib.ems_pid_binding_state(c.ptr, c.p["state"])
+        return SimpleNamespace(i_v=c.state[0:3].copy(), i_w=c.state[3:6].copy())
 
     # ---------------------------------------------------------------------------------------
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
         """Zero the integrators; the input in flight is taken as the hover trim."""
-        self._s = _State()
+        self._c.lib.ems_pid_reset(self._c.ptr)
         self._delay.reset(self.u_trim)
 
     def handover(self, u_prev, x: np.ndarray, t: float, reference: Reference) -> np.ndarray:
@@ -187,264 +191,59 @@ class CascadedPID:
         ``gains.handover_tau_s`` while the attitude channels are the PID's own feedback from the
         first step (see the module docstring). Returns the PID's first command (its throttle
         equal to ``u_prev``'s up to the bounds)."""
-        u_prev = np.clip(np.asarray(u_prev, float).reshape(NU), self.lo, self.hi)
-        self._xb = np.asarray(x, float)
-        self._s = _State()
+        c = self._c
+        p = c.p
+        c.u_prev[:] = np.asarray(u_prev, float).reshape(NU)
+        c.lib.ems_pid_handover_begin(c.ptr, p["u_prev"], p["u_prev"])  # within the bounds
         # The command in flight (applied until this one arrives) is the previous controller's.
-        self._delay.reset(u_prev)
-        xp = self._predict(t, np.asarray(x, float))
-        # Vertical integrator: choose i_v[2] so that the PID's thrust on the body axis,
-        # -f . b3 with f = m (a_des - g), equals that of u_prev (T_prev cos(tx) cos(ty)).
-        T_prev = float(self._thrust(u_prev[2]))
-        b3 = quat.rotation_matrix(xp[IQ]) @ E3
-        _, aux = self._compute(t, xp, reference, dt=0.0)
-        along_pid = float(-aux["f_w"] @ b3)
-        if abs(b3[2]) > 0.3:  # not for extreme attitudes, where thrust is not lift
-            di = (along_pid - T_prev * aux["cxcy"]) / (self.mass * b3[2])
-            lim = self.gains.i_max_z_mps2
-            self._s.i_v[2] = float(np.clip(di, -lim, lim))
-        xp = self._predict(t, np.asarray(x, float))  # the prediction depends on i_v
-        u_new, _ = self._compute(t, xp, reference, dt=0.0)
-        self._s.bump = np.zeros(NU)
-        self._s.bump[2] = u_prev[2] - u_new[2]  # throttle only: see the module docstring
-        self._s.t_bump = t
-        self._s.t_last = t
-        return np.clip(u_new + self._s.bump, self.lo, self.hi)
+        self._delay.reset(c.u_prev)
+        c.x[:] = x
+        c.xs[:] = self._predicted(t, c.x)
+        self._reference_at(t, reference)
+        c.lib.ems_pid_handover(c.ptr, t, p["u_prev"], p["x"], p["xs"], p["ref"], p["a_ref"],
+                               p["u"])  # fmt: skip
+        return c.u.copy()
 
     # ---------------------------------------------------------------------------------------
     def step(self, t: float, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, dict]:
-        s = self._s
-        x = np.asarray(x, float)
-        dt = self.period_s if s.t_last is None else max(0.0, t - s.t_last)
-        if s.t_last is not None and dt > 0:
-            self.period_s = dt  # follow the actual call rate (bookkeeping of the predictor)
-        xp = self._predict(t, x)
-        u, aux = self._compute(t, xp, reference, dt=dt, integrate=True)
-        if np.any(s.bump):
-            u = u + s.bump * math.exp(-(t - s.t_bump) / max(self.gains.handover_tau_s, 1e-6))
-        u = np.clip(u, self.lo, self.hi)
-        s.t_last = t
+        c = self._c
+        c.xs[:] = self._predicted(t, np.asarray(x, float))
+        self._reference_at(t, reference)
+        self._step_c(c.ptr, t, *self._step_args)
+        u = c.u.copy()
         self._delay.record(t, u)
-        info = {
+        info = c.info
+        return u, {
             "status": "ok",
             "mode": self.name,
-            "saturated": aux["saturated"],
-            "thrust_n": aux["T"],
-            "tilt_cmd_deg": aux["tilt_deg"],
+            "saturated": bool(info.saturated),
+            "thrust_n": info.thrust_n,
+            "tilt_cmd_deg": info.tilt_cmd_deg,
         }
-        return u, info
 
     # ---------------------------------------------------------------------------------------
-    def _thrust(self, dF, dFdiff=0.0):
-        """Thrust magnitude [N] of throttle dF at the current battery state (the model's)."""
-        x = getattr(self, "_xb", None)
-        if x is None:
-            return float(thrust_magnitude(dF, self.pv))
-        F, _ = self._model.wrench(x, [0.0, 0.0, dF, dFdiff], self.pv)
-        return float(np.linalg.norm(np.asarray(F)))
-
-    def _predict(self, t: float, x: np.ndarray) -> np.ndarray:
-        """State at ``t + delay`` under the commands already sent (nominal model, no wind)."""
+    def _predicted(self, t: float, x: np.ndarray) -> np.ndarray:
+        """State at ``t + delay`` under the commands already sent (nominal model, no wind); the
+        C takes the integrators' share out of it (module docstring, step 1)."""
         if not self.predict_delay:
             return x
-        xs = self._delay.propagate(t, x, t + self.delay_s)
-        # The nominal model misses what the integrators compensate (wind drag, a mass or thrust
-        # error): in steady state it would predict the acceleration i_v that reality cancels.
-        # Remove it, or the prediction is biased and stalls the integrators it relies on.
-        h = self.delay_s
-        xs[IV] -= self._s.i_v * h
-        xs[IP] -= 0.5 * self._s.i_v * h * h
-        xs[IW] -= self._s.i_w * h
-        return xs
+        return self._delay.propagate(t, x, t + self.delay_s)
 
-    def _compute(self, t, x, reference: Reference, dt: float, integrate: bool = False):
-        """One evaluation of the cascade at (predicted) state ``x`` (module docstring, steps
-        2-5); updates integrators if ``integrate``. Returns (u, aux)."""
-        self._xb = x  # battery state: the pack voltage scales the propulsion commands
-        r0, a_ref = self._reference_at(t, reference)
-        q, w = x[IQ], x[IW]
-        f, e_p, e_v, limited = self._position_loop(x, r0, a_ref)
-        b3d, q_des = self._attitude_setpoint(f, r0)
-        w_des = self._rate_setpoint(q, q_des, r0)
-        # rate PI -> torque
-        e_w = w_des - w
-        g = self.gains
-        alpha = np.array([g.kw_xy, g.kw_xy, g.kw_z]) * e_w + self._s.i_w
-        M = self.J * alpha + np.cross(w, self.J * w)
-        u, T, tz, cxcy, sat = self._actuators(q, f, M)
-        if integrate and dt > 0:
-            self._integrate(dt, tz, e_p, e_v, e_w, sat, limited)
-        aux = {
-            "f_w": f,
-            "T": float(T),
-            "cxcy": cxcy,
-            "saturated": bool(sat.any() or limited["tilt"]),
-            "tilt_deg": float(math.degrees(math.acos(np.clip(b3d @ E3, -1, 1)))),
-        }
-        return u, aux
-
-    def _reference_at(self, t: float, reference: Reference):
-        """(reference state at the time the command acts, its acceleration by central
-        differences over +-20 ms)."""
+    def _reference_at(self, t: float, reference: Reference) -> None:
+        """The reference state at the time the command acts and its acceleration by central
+        differences over +-20 ms, into the C call's buffers."""
         td = t + (self.delay_s if self.predict_delay else 0.0)
         h = 0.02
         ref = reference.states(np.array([td - h, td, td + h]))
-        return ref[1], (ref[2, 0:3] - ref[0, 0:3]) / (2 * h)
-
-    def _position_loop(self, x, r0, a_ref):
-        """Position P -> velocity PI -> desired thrust force f = m (a_des - g) [N, world] with
-        the speed and tilt limits; returns (f, e_p, e_v, {"speed": per axis, "tilt": bool})."""
-        g, s = self.gains, self._s
-        p, v = x[IP], x[IV]
-        e_p = r0[IP] - p
-        dv = np.array([g.kp_xy * e_p[0], g.kp_xy * e_p[1], g.kp_z * e_p[2]])
-        n_xy = math.hypot(dv[0], dv[1])
-        speed_limited = [n_xy > g.v_max_xy_mps] * 2 + [abs(dv[2]) > g.v_max_z_mps]
-        if speed_limited[0]:
-            dv[:2] *= g.v_max_xy_mps / n_xy
-        dv[2] = np.clip(dv[2], -g.v_max_z_mps, g.v_max_z_mps)
-        e_v = r0[IV] + dv - v
-        kv = np.array([g.kv_xy, g.kv_xy, g.kv_z])
-        a_des = a_ref + kv * e_v + s.i_v
-        a_des[2] = min(a_des[2], g.a_max_down_mps2)
-        f = self.mass * (a_des - np.array([0.0, 0.0, self.g]))  # desired thrust force, world
-        f_z = min(f[2], -1e-3)
-        f_xy_max = -f_z * math.tan(math.radians(g.tilt_max_deg))
-        f_xy = math.hypot(f[0], f[1])
-        tilt_limited = f_xy > f_xy_max
-        if tilt_limited:
-            f[:2] *= f_xy_max / f_xy
-        f[2] = f_z
-        return f, e_p, e_v, {"speed": speed_limited, "tilt": tilt_limited}
-
-    @staticmethod
-    def _attitude_setpoint(f, r0):
-        """Desired attitude: body z along -f, the reference's yaw; returns (b3d, q_des)."""
-        b3d = -f / np.linalg.norm(f)
-        yaw = math.atan2(
-            2 * (r0[9] * r0[12] + r0[10] * r0[11]), 1 - 2 * (r0[11] ** 2 + r0[12] ** 2)
-        )
-        b1c = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        b2d = np.cross(b3d, b1c)
-        b2d /= np.linalg.norm(b2d)
-        b1d = np.cross(b2d, b3d)
-        return b3d, _quat_from_matrix(np.column_stack([b1d, b2d, b3d]))
-
-    def _rate_setpoint(self, q, q_des, r0):
-        """Tilt-priority quaternion error -> desired body rate [rad/s] (rate-limited), plus the
-        reference's body rate."""
-        g = self.gains
-        qe = quat.multiply(quat.conj(q), q_des)
-        if qe[0] < 0:
-            qe = -qe
-        zd = quat.rotation_matrix(qe) @ E3  # desired body z in the current body frame
-        q_red = np.array([1.0 + zd[2], -zd[1], zd[0], 0.0])
-        n = np.linalg.norm(q_red)
-        q_red = np.array([0.0, 1.0, 0.0, 0.0]) if n < 1e-6 else q_red / n
-        q_yaw = quat.multiply(quat.conj(q_red), qe)
-        yaw_err = 2.0 * math.atan2(q_yaw[3], q_yaw[0])
-        yaw_err = (yaw_err + math.pi) % (2 * math.pi) - math.pi
-        w_des = 2.0 * g.kq_xy * np.array([q_red[1], q_red[2], 0.0])
-        n_xy = math.hypot(w_des[0], w_des[1])
-        if n_xy > g.rate_max_xy_radps:
-            w_des[:2] *= g.rate_max_xy_radps / n_xy
-        w_des += np.clip(g.kq_z * yaw_err, -g.rate_max_z_radps, g.rate_max_z_radps) * zd
-        w_des += r0[IW]  # reference body rate (yaw rate of the reference)
-        return w_des
-
-    def _actuators(self, q, f, M):
-        """Inputs for force ``f`` and moment ``M`` (module docstring, step 5), clipped; returns
-        (u, T, T_z, cos(tx) cos(ty), saturated per input)."""
-        g, s = self.gains, self._s
-        b3 = quat.rotation_matrix(q) @ E3
-        T_min = g.thrust_min_frac * self.mass * self.g
-        T_axis = max(float(-f @ b3), T_min)
-        u_raw, T, tz, cxcy = self.invert_wrench(T_axis, M, s.tz_prev)
-        u = np.clip(u_raw, self.lo, self.hi)
-        sat = np.abs(u - u_raw) > 1e-9
-        # The inverse maps clip to [0, 1] / [-1, 1] themselves: detect unreachable demands.
-        sat[IDF] |= abs(self._thrust(u[IDF]) - T) > 1e-6 * max(1.0, T)
-        sat[IDFDIFF] |= abs(self._diff_torque(u[IDFDIFF]) - tz) > 1e-6
-        return u, T, tz, cxcy, sat
-
-    def _integrate(self, dt, tz, e_p, e_v, e_w, sat, limited) -> None:
-        """The velocity and rate integrators over ``dt`` [s], with anti-windup."""
-        g, s = self.gains, self._s
-        s.tz_prev = tz
-        # Anti-windup: freeze a channel's integrator while what it feeds is saturated.
-        gi = np.array([g.ki_xy, g.ki_xy, g.ki_z])
-        imax = np.array([g.i_max_xy_mps2, g.i_max_xy_mps2, g.i_max_z_mps2])
-        # Also while the position loop is speed-limited (large steps): the velocity error
-        # is then a transient the integrator must not store (it would overshoot later).
-        freeze_v = np.array([limited["tilt"] or sat[0] or sat[1]] * 2 + [sat[2]])
-        freeze_v |= np.array(limited["speed"])
-        # Conditional integration: the integrator learns steady forces (wind, a mass or
-        # thrust error) near the reference, not the velocity errors of a large transient.
-        far_xy = math.hypot(e_p[0], e_p[1]) > g.i_zone_xy_m
-        freeze_v |= np.array([far_xy, far_xy, abs(e_p[2]) > g.i_zone_z_m])
-        s.i_v = np.where(freeze_v, s.i_v, np.clip(s.i_v + gi * e_v * dt, -imax, imax))
-        gwi = np.array([g.kwi_xy, g.kwi_xy, g.kwi_z])
-        freeze_w = np.array([sat[0] or sat[1]] * 2 + [sat[3]])
-        s.i_w = np.where(
-            freeze_w,
-            s.i_w,
-            np.clip(s.i_w + gwi * e_w * dt, -g.iw_max_radps2, g.iw_max_radps2),
-        )
+        self._c.ref[:] = ref[1, :13]
+        self._c.a_ref[:] = (ref[2, 0:3] - ref[0, 0:3]) / (2 * h)
 
     def invert_wrench(self, T_axis: float, M, tz_guess: float = 0.0):
         """Inputs (not clipped) giving thrust ``T_axis`` [N] along the body axis and body moment
         ``M`` [N m] under eq. 3-5, 7, 8, 12; returns (u_raw, T, T_z, cos(tx) cos(ty))."""
-        T, tz = T_axis, tz_guess
-        for _ in range(4):  # fixed point on the couplings through T and T_z (small angles)
-            sx, wy, cxcy = self._gimbal(M, T, tz)
-            tz = -M[2] / cxcy
-            T = T_axis / cxcy
-        sx, wy, cxcy = self._gimbal(M, T, tz)
-        tx = math.asin(sx)
-        ty = math.asin(np.clip(wy / math.cos(tx), -1, 1))
-        dR, dP = servo_for_angles(tx, ty, self.pv)
-        dF, dFdiff = propulsion_commands(T, tz, self.pv, getattr(self, "_xb", None))
-        u_raw = np.array([dR, dP, dF, dFdiff])
-        return u_raw, T, tz, cxcy
-
-    def _gimbal(self, M, T, tz):
-        """Solve eq. 5 for s_x = sin(theta_x), w = sin(theta_y) cos(theta_x) given T and T_z:
-        [-a, -T_z; T_z, -a] [s_x, w] = [M_x, M_y] with a = r_z T (see the module docstring)."""
-        a = self.rz * T
-        det = a * a + tz * tz
-        sx = (-a * M[0] + tz * M[1]) / det
-        wy = (-tz * M[0] - a * M[1]) / det
-        # Beyond what the gimbal reaches anyway: keeps the trigonometry defined; the servo
-        # commands are clipped (and the anti-windup engaged) afterwards.
-        sx = float(np.clip(sx, -0.5, 0.5))
-        wy = float(np.clip(wy, -0.5, 0.5))
-        cx = math.sqrt(1 - sx * sx)
-        cxcy = cx * math.sqrt(max(1 - (wy / cx) ** 2, 0.0))
-        return sx, wy, cxcy
-
-    def _diff_torque(self, dFdiff):
-        """Yaw torque [N m] of dFdiff at the current battery state (effective command)."""
-        x = getattr(self, "_xb", None)
-        if x is None:
-            return float(diff_torque(dFdiff, self.pv))
-        _, dd = self._model.effective(x, [0.0, 0.0, self.u_trim[2], dFdiff], self.pv)
-        return float(diff_torque(float(dd), self.pv))
-
-
-def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion [w, x, y, z] of a rotation matrix (Shepperd's method)."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    return q / np.linalg.norm(q) * (1 if q[0] >= 0 else -1)
+        c = self._c
+        m = np.ascontiguousarray(M, float).reshape(3)
+        u_raw, out = np.zeros(NU), np.zeros(3)
+        c.lib.ems_pid_invert_wrench(c.ptr, float(T_axis), m.ctypes.data, float(tz_guess),
+                                    u_raw.ctypes.data, out.ctypes.data)  # fmt: skip
+        return u_raw, float(out[0]), float(out[1]), float(out[2])

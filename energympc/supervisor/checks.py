@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Callable
 from functools import lru_cache
@@ -21,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from ..battery import propulsion
+from ..solvers import supervisor_c
 from ..solvers.codegen import compile_functions
 from ..vehicle import quaternion as quat
 from ..vehicle.model import (
@@ -144,61 +146,70 @@ class EstimateCheck:
 # --------------------------------------------------------------------------------------------
 class PrimaryCheck:
     """Faults of one step of the primary controller, given the input bounds ``lo``, ``hi`` and
-    the highest allowed NED z of a plan, ``z_max_m`` [m] (+ 5 cm)."""
+    the highest allowed NED z of a plan, ``z_max_m`` [m] (+ 5 cm). The decision is
+    ``ems_check_primary`` (:mod:`energympc.solvers.supervisor_c`); this class reads the step's
+    info and names the faults."""
 
     def __init__(self, cfg: SupervisorConfig, lo: np.ndarray, hi: np.ndarray, z_max_m: float):
         self.cfg, self.lo, self.hi, self.z_max_m = cfg, lo, hi, z_max_m
         self._lo_tol, self._hi_tol = lo - cfg.bound_tol, hi + cfg.bound_tol
+        self._c = c = supervisor_c.PrimaryCheckC()
+        c.deadline_ms, c.plan_max_tilt_deg = cfg.deadline_ms, cfg.plan_max_tilt_deg
+        c.z_max_m = z_max_m
+        c.lo_tol[:], c.hi_tol[:] = self._lo_tol.tolist(), self._hi_tol.tolist()
+        self._ptr = ctypes.addressof(c)
+        self._u = np.zeros(supervisor_c.NU)
+        self._u_ptr = self._u.ctypes.data  # looked up once: a lookup costs more than the check
+        self._check = supervisor_c.functions().ems_check_primary
 
     def __call__(self, u, info: dict, elapsed_ms: float, numbers=None) -> list[str]:
         """``deadline_miss`` (``elapsed_ms`` over the deadline), ``solver:<status>``,
         ``nonfinite_command``, ``bound_violation``, ``nonfinite_plan``,
         ``plan_out_of_envelope`` (above ``z_max_m``, or tilted over ``plan_max_tilt_deg``).
-        ``numbers``: the same tests of ``u`` and of the plan, already computed
-        (:class:`.kernels.PlanNumbers` of this ``u`` and ``info``)."""
-        cfg = self.cfg
-        faults = []
-        if elapsed_ms > cfg.deadline_ms:
-            faults.append("deadline_miss")
+        ``numbers``: the plan's envelope, already computed (:class:`.kernels.PlanNumbers` of
+        this ``info``)."""
         status = str(info.get("status", "ok"))
-        if not info.get("ok", status == "ok") or status != "ok":
-            faults.append(f"solver:{status}")
+        solver_ok = bool(info.get("ok", status == "ok")) and status == "ok"
         u = np.asarray(u, float).reshape(-1)
-        if numbers is None or numbers.u_finite is None:
-            finite = u.shape == self.lo.shape and np.isfinite(u).all()
-            outside = finite and ((u < self._lo_tol).any() or (u > self._hi_tol).any())
-        else:
-            finite, outside = u.shape == self.lo.shape and numbers.u_finite, numbers.u_outside
-        if not finite:
-            faults.append("nonfinite_command")
-        elif outside:
-            faults.append("bound_violation")
+        u_ptr = None
+        if u.shape == self.lo.shape:
+            self._u[:] = u
+            u_ptr = self._u_ptr
+        plan, z_tilt = self._plan(info, numbers)
+        bits = self._check(self._ptr, elapsed_ms, solver_ok, u_ptr, plan, *z_tilt)
+        if not bits:
+            return []
+        return [f"solver:{status}" if name == "solver" else name
+                for bit, name in supervisor_c.FAULTS if bits & bit]  # fmt: skip
+
+    @staticmethod
+    def _plan(info: dict, numbers) -> tuple[int, tuple[float, float]]:
+        """(EMS_PLAN_* of the step's plan, its highest NED z [m] and largest tilt [rad])."""
         px = info.get("predicted_x")
         if px is None:
-            return faults
+            return supervisor_c.PLAN_NONE, (0.0, 0.0)
         if numbers is not None:
-            finite, z_tilt = numbers.plan_finite, (numbers.z_max_m, numbers.tilt_max_rad)
-        else:
-            px = np.asarray(px, float)
-            finite, z_tilt = bool(np.isfinite(px).all()), None
-            if finite and px.shape[0]:
-                z_tilt = (px[:, IPD].max(), quat.tilt_rad(px[:, IQ]).max())
-        if not finite:
-            faults.append("nonfinite_plan")
-        elif z_tilt is not None and (
-            z_tilt[0] > self.z_max_m + 0.05 or math.degrees(z_tilt[1]) > cfg.plan_max_tilt_deg
-        ):
-            faults.append("plan_out_of_envelope")
-        return faults
+            if not numbers.plan_finite:
+                return supervisor_c.PLAN_NONFINITE, (0.0, 0.0)
+            return supervisor_c.PLAN_FINITE, (numbers.z_max_m, numbers.tilt_max_rad)
+        px = np.asarray(px, float)
+        if not np.isfinite(px).all():
+            return supervisor_c.PLAN_NONFINITE, (0.0, 0.0)
+        if not px.shape[0]:
+            return supervisor_c.PLAN_EMPTY, (0.0, 0.0)
+        return supervisor_c.PLAN_FINITE, (float(px[:, IPD].max()),
+                                          float(quat.tilt_rad(px[:, IQ]).max()))  # fmt: skip
 
 
 class PlanCheck:
     """Consistency of successive plans (``info["predicted_t"]``, ``info["predicted_x"]``): the
-    positions agree within ``tol_m`` [m] where the new plan and the previous one overlap."""
+    positions agree within ``tol_m`` [m] where the new plan and the previous one overlap
+    (``ems_plan_consistent``, :mod:`energympc.solvers.supervisor_c`)."""
 
     def __init__(self, tol_m: float):
         self.tol_m = tol_m
         self.prev: tuple | None = None  # (t, x) of the previous finite plan
+        self._consistent = supervisor_c.functions().ems_plan_consistent
 
     def reset(self) -> None:
         self.prev = None
@@ -210,15 +221,9 @@ class PlanCheck:
             return True
         if self.prev is None:
             return False
-        pt, px = np.asarray(pt, float), np.asarray(px, float)
-        t0, x0 = (np.asarray(a, float) for a in self.prev)
-        lo, hi = max(pt[0], t0[0]), min(pt[-1], t0[-1])
-        if hi <= lo:
-            return False
-        tt = np.linspace(lo, hi, 10)
-        a = np.stack([np.interp(tt, pt, px[:, j]) for j in range(6, 9)], axis=1)
-        b = np.stack([np.interp(tt, t0, x0[:, j]) for j in range(6, 9)], axis=1)
-        return float(np.max(np.linalg.norm(a - b, axis=1))) <= self.tol_m
+        (t1, p1), (t0, p0) = _positions(pt, px), _positions(*self.prev)
+        return bool(self._consistent(t1.ctypes.data, p1.ctypes.data, t1.size, t0.ctypes.data,
+                                     p0.ctypes.data, t0.size, self.tol_m))  # fmt: skip
 
     def remember(self, info: dict, finite: bool | None = None) -> None:
         """Keep this period's plan (when finite: ``finite``, tested here when None) for the next
@@ -228,6 +233,11 @@ class PlanCheck:
         if px is not None and pt is not None:
             if np.isfinite(np.asarray(px, float)).all() if finite is None else finite:
                 self.prev = (pt, px)
+
+
+def _positions(t, x) -> tuple[np.ndarray, np.ndarray]:
+    """(times (n), positions (n, 3)) of a plan, contiguous, for the C call."""
+    return np.ascontiguousarray(t, float), np.ascontiguousarray(np.asarray(x, float)[:, IP])
 
 
 # --------------------------------------------------------------------------------------------

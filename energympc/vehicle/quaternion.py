@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import quat_conj, quat_mul
+from .model import quat_mul
 from .model import rotation_matrix as _rotation_matrix
 
 
@@ -40,10 +40,6 @@ def to_euler(q) -> np.ndarray:
 def multiply(a, b) -> np.ndarray:
     """Hamilton product a o b (the model's :func:`energympc.vehicle.model.quat_mul`)."""
     return quat_mul(np.asarray(a, float), np.asarray(b, float))
-
-
-def conj(q) -> np.ndarray:
-    return quat_conj(np.asarray(q, float))
 
 
 def rotation_matrix(q) -> np.ndarray:
