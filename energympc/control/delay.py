@@ -20,22 +20,19 @@ check compares with the state there, instead of integrating that interval again.
 
 from __future__ import annotations
 
-import math
-from bisect import bisect_right
+import ctypes
 from collections import deque
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
-from ..solvers.fastcall import FastFunction
-from ..vehicle.model import IQ, ISOC, NP, NU, NX, get_model, hover_trim
+from ..solvers import delay_c
+from ..vehicle.model import ISOC, NP, NU, NX, get_model, hover_trim
 from ..vehicle.model import param_vector as _param_vector
 from ..vehicle.parameters import Params
 
-_SEGMENTS = 12  # sub-intervals integrated per compiled call (padded with dt = 0)
 _EPS_S = 1e-12  # times closer than this count as equal
-_PAD_S = -1e9  # effect time of a ring slot holding the initial input (InputHistory.track)
 
 
 @lru_cache(maxsize=1)
@@ -109,24 +106,12 @@ def ring_substeps(ring: int, per_piece: int) -> ca.Function:
                        ["U", "DT", "before_cut", "fits"])  # fmt: skip
 
 
-@lru_cache(maxsize=4)
-def _propagator(segments: int = _SEGMENTS) -> ca.Function:
-    """(x, U (4, K), DT (1, K), p) -> x after K RK4 sub-steps of lengths DT with inputs U.
-
-    One compiled call for the whole interval: a Python loop over ``step`` costs ~0.1 ms a call."""
-    x, p = ca.MX.sym("x", NX), ca.MX.sym("p", NP)
-    U, DT = ca.MX.sym("U", NU, segments), ca.MX.sym("DT", 1, segments)
-    return ca.Function("delay_propagate", [x, U, DT, p], [propagate_expr(x, U, DT, p)],
-                       ["x", "U", "DT", "p"], ["xn"])  # fmt: skip
-
-
-def fill_segments(steps: list, U: np.ndarray, DT: np.ndarray) -> None:
-    """Write the sub-steps ``steps`` [(u, dt)] into the rows of ``U`` (K, NU) and ``DT`` (K,);
-    the remaining ones are padding (dt = 0: skipped; their u is never read)."""
-    for k, (u, dt) in enumerate(steps):
-        U[k] = u
-        DT[k] = dt
-    DT[len(steps) :] = 0.0
+def _command(u) -> np.ndarray:
+    """A command as its own contiguous array of NU floats (what the C reads)."""
+    u = np.array(u, float).reshape(-1)
+    if u.shape != (NU,):
+        raise ValueError(f"delay: expected a command of {NU} entries, got {u.size}")
+    return u
 
 
 class Ring:
@@ -135,182 +120,198 @@ class Ring:
     ``times[:R]``, inputs in the rows of ``inputs`` (R, NU), the oldest slot's index in
     ``times[R]``. The oldest command is in force until the next one; slots from before any
     command hold the initial input from -1e9 s (:func:`ring_substeps` reads it). Filled by
-    :meth:`InputHistory.track`, updated by :meth:`InputHistory.add`."""
+    :meth:`InputHistory.track`, updated by the C history at every :meth:`InputHistory.add`
+    (``ems_history_add``)."""
 
     def __init__(self, times: np.ndarray, inputs: np.ndarray):
-        if times.shape != (len(inputs) + 1,) or inputs.shape[1:] != (NU,):
-            raise ValueError("Ring: expected times (R + 1,) and inputs (R, NU)")
-        self.times, self.inputs, self.head = times, inputs, 0
+        if (times.shape != (len(inputs) + 1,) or inputs.shape[1:] != (NU,) or not len(inputs)
+                or not (times.flags.c_contiguous and inputs.flags.c_contiguous)
+                or times.dtype != np.float64 or inputs.dtype != np.float64):  # fmt: skip
+            raise ValueError("Ring: expected contiguous float times (R + 1,) and inputs (R, NU)")
+        self.times, self.inputs = times, inputs
+
+    @property
+    def head(self) -> int:
+        """The oldest slot."""
+        return int(self.times[-1])
 
     def fill(self, history: InputHistory) -> None:
         """The history's last R commands (padded with its initial input), oldest first."""
-        n = len(self.inputs)
-        ts, us = list(history._t)[-n:], list(history._u)[-n:]
-        pad = n - len(ts)
-        self.times[:pad] = _PAD_S
-        self.inputs[:pad] = history.u_initial
-        self.times[pad:n] = ts
-        if us:
-            self.inputs[pad:] = us
-        self.head = 0
-        self.times[n] = 0.0
+        _lib().ems_ring_fill(history._ptr, self.times.ctypes.data, self.inputs.ctypes.data,
+                             len(self.inputs))  # fmt: skip
 
     def covers(self, t: float) -> bool:
         """The ring holds the input in force at ``t`` [s] and every later one."""
-        return self.times[self.head] <= t + _EPS_S
+        return bool(_lib().ems_ring_covers(self.times.ctypes.data, len(self.inputs), t))
+
+
+def _lib():
+    return delay_c.functions()
 
 
 class InputHistory:
-    """Commands sent to the actuators, as (time they take effect [s], u) in time order."""
+    """Commands sent to the actuators, as (time they take effect [s], u) in time order: the C
+    ``ems_history`` (energympc_delay.h); here the command arrays themselves, so that the
+    queries hand back the arrays that were added."""
 
-    def __init__(self, u_initial: np.ndarray, keep_s: float = 1.0):
-        self.u_initial = np.asarray(u_initial, float).copy()
-        self.keep_s = keep_s
-        self._t: deque = deque()
-        self._u: deque = deque()
-        self._rings: list[Ring] = []  # see track()
+    def __init__(self, u_initial: np.ndarray, keep_s: float = 1.0, _inside=None):
+        u0 = _command(u_initial)
+        if _inside is None:  # a history of its own
+            self._mem, self._ptr = delay_c.new("history")
+            _lib().ems_history_init(self._ptr, u0.ctypes.data, float(keep_s))
+        else:  # the history of a compensator (owner, address), initialised by it
+            self._mem, self._ptr = _inside
+        self._objs: deque = deque([u0])  # u_initial, then the commands the C keeps
+        self._rings: list[Ring] = []  # see track(); kept alive with the C's pointers
+        self._pieces: tuple | None = None  # the buffers of pieces(), made on first use
+
+    @property
+    def keep_s(self) -> float:
+        """Commands older than this [s] before the newest are dropped (two are kept)."""
+        return _lib().ems_history_binding_keep_s(self._ptr)
+
+    @property
+    def u_initial(self) -> np.ndarray:
+        """The input in force before the first command kept."""
+        return self._objs[0]
 
     def reset(self, u_initial: np.ndarray | None = None) -> None:
-        if u_initial is not None:
-            self.u_initial = np.asarray(u_initial, float).copy()
-        self._t.clear()
-        self._u.clear()
-        for ring in self._rings:
-            ring.fill(self)
+        u0 = self._objs[0] if u_initial is None else _command(u_initial)
+        self._objs = deque([u0])
+        _lib().ems_history_reset(self._ptr, u0.ctypes.data)
+
+    def _kept(self, u: np.ndarray, dropped: int) -> None:
+        """``u`` added to the C history, which dropped ``dropped`` old commands."""
+        self._objs.append(u)
+        for _ in range(dropped):
+            self._objs.popleft()
 
     def add(self, t_effect_s: float, u: np.ndarray) -> None:
-        u = np.array(u, float)
-        # A late command can never overtake an earlier one on the actuator link.
-        t_effect_s = float(max(t_effect_s, self._t[-1]) if self._t else t_effect_s)
-        self._t.append(t_effect_s)
-        self._u.append(u)
-        while len(self._t) > 2 and self._t[1] < t_effect_s - self.keep_s:
-            self.u_initial = self._u.popleft()
-            self._t.popleft()
-        for ring in self._rings:  # the newest command replaces the oldest slot
-            h = ring.head
-            ring.times[h] = t_effect_s
-            ring.inputs[h] = u
-            ring.head = h = (h + 1) % len(ring.inputs)
-            ring.times[-1] = h
+        """``u`` acts from ``t_effect_s`` (never before the previous command)."""
+        u = _command(u)
+        self._kept(u, _lib().ems_history_add(self._ptr, t_effect_s, u.ctypes.data))
 
     def track(self, times: np.ndarray, inputs: np.ndarray) -> Ring:
         """Also keep the last R = len(inputs) commands in ``times`` and ``inputs`` as a
         :class:`Ring` (filled now, updated by every :meth:`add`); returns it."""
         ring = Ring(times, inputs)
-        ring.fill(self)
+        if _lib().ems_history_track(self._ptr, times.ctypes.data, inputs.ctypes.data,
+                                    len(inputs)):  # fmt: skip
+            raise ValueError("InputHistory.track: at most 2 rings")
         self._rings.append(ring)
         return ring
 
     def input_at(self, t: float) -> np.ndarray:
-        i = bisect_right(self._t, t + _EPS_S)
-        return self.u_initial if i == 0 else self._u[i - 1]
+        return self._objs[_lib().ems_history_entry_at(self._ptr, t) + 1]
 
     def switch_times(self, t0: float, t1: float) -> list[float]:
-        return [tk for tk in self._t if t0 + _EPS_S < tk < t1 - _EPS_S]
+        out = np.empty(delay_c.CAPACITY)
+        n = _lib().ems_history_switch_times(self._ptr, t0, t1, out.ctypes.data, out.size)
+        return out[:n].tolist()
 
     def pieces(self, t0: float, t1: float,
                cut: float | None = None) -> list[tuple[float, float, np.ndarray]]:  # fmt: skip
         """[(a, b, u)]: [t0, t1] cut at the :meth:`switch_times` (and at ``cut`` when it falls
         inside: a prediction then passes through that instant exactly), each piece with the
-        input in force at its start (:meth:`input_at`). Scans from the newest command
-        backwards: the intervals asked for end near the present, so a few entries are visited,
-        not all."""
-        ts, us = self._t, self._u
-        lo, hi = t0 + _EPS_S, t1 - _EPS_S
-        i = len(ts)
-        while i > 0 and ts[i - 1] >= hi:
-            i -= 1
-        first = i  # entries [i, first) (i found next) are the switch times, lo < t < hi
-        while i > 0 and ts[i - 1] > lo:
-            i -= 1
-        out = []
-        if cut is not None and not lo < cut < hi:
-            cut = None
-        a, j = t0, i - 1  # j: the entry in force at a (-1: the initial input)
-        for k in range(i, first + 1):
-            b = ts[k] if k < first else t1
-            while j + 1 < len(ts) and ts[j + 1] <= a + _EPS_S:
-                j += 1
-            u = self.u_initial if j < 0 else us[j]
-            if cut is not None and a + _EPS_S < cut < b - _EPS_S:
-                out.append((a, cut, u))
-                a = cut
-            out.append((a, b, u))
-            a = b
-        return out
+        input in force at its start (:meth:`input_at`); ``ems_history_pieces``."""
+        if self._pieces is None:
+            n = 2 * delay_c.CAPACITY + 2
+            bufs = (np.empty(n), np.empty(n), np.empty(n, np.intc))
+            self._pieces = (*bufs, *(v.ctypes.data for v in bufs), _lib().ems_history_pieces)
+        a, b, e, pa, pb, pe, fn = self._pieces  # (an address lookup costs ~1 us)
+        n = fn(self._ptr, t0, t1, cut is not None, 0.0 if cut is None else cut, pa, pb, pe,
+               a.size)  # fmt: skip
+        objs, ends = self._objs, zip(a[:n].tolist(), b[:n].tolist(), strict=True)
+        return [(ak, bk, objs[k + 1]) for (ak, bk), k in zip(ends, e[:n].tolist(), strict=True)]
 
     @property
     def last(self) -> np.ndarray:
-        return self._u[-1] if self._u else self.u_initial
+        return self._objs[-1]
 
 
 class DelayCompensator:
-    """Predicts states forward over intervals with the inputs already sent (module docstring)."""
+    """Predicts states forward over intervals with the inputs already sent (module docstring);
+    the C ``ems_delay`` (energympc_delay.h, :mod:`energympc.solvers.delay_c`)."""
 
     def __init__(self, params: Params, delay_s: float | None = None, max_step_s: float = 0.01):
         self.pv = _param_vector(params)
-        self.delay_s = params.input_delay_s if delay_s is None else float(delay_s)
-        self.max_step_s = float(max_step_s)
-        self.history = InputHistory(hover_trim(self.pv))
-        self._fc = FastFunction(_propagator())  # own buffers; the compiled library is shared
-        self._fc.arg["p"][:] = self.pv
+        self._delay_s = params.input_delay_s if delay_s is None else float(delay_s)
+        self._max_step_s = float(max_step_s)
+        lib = _lib()
+        self._mem, self._ptr = delay_c.new("delay")
+        u0 = _command(hover_trim(self.pv))
+        pv = np.ascontiguousarray(self.pv, float)
+        lib.ems_delay_init(self._ptr, pv.ctypes.data, self._delay_s, self._max_step_s,
+                           u0.ctypes.data, 1.0)  # fmt: skip
+        self.history = InputHistory(u0, _inside=(self, lib.ems_delay_binding_history(self._ptr)))
+        self._x = np.empty(NX)  # what propagate writes
+        self._steps = (np.empty((64, NU)), np.empty(64))  # what substeps writes (grown)
+        self._propagate, self._record = lib.ems_delay_propagate, lib.ems_delay_record
+
+    @property
+    def delay_s(self) -> float:
+        """Input delay d [s]."""
+        return self._delay_s
+
+    @property
+    def max_step_s(self) -> float:
+        """Longest RK4 sub-step [s]."""
+        return self._max_step_s
 
     def reset(self, u_initial: np.ndarray | None = None) -> None:
         self.history.reset(hover_trim(self.pv) if u_initial is None else u_initial)
 
     def record(self, t_sent_s: float, u: np.ndarray, latency_s: float = 0.0) -> None:
         """A command released ``latency_s`` after ``t_sent_s`` acts from t_sent + latency + d."""
-        self.history.add(t_sent_s + latency_s + self.delay_s, u)
+        u = _command(u)
+        self.history._kept(u, self._record(self._ptr, t_sent_s, u.ctypes.data, latency_s))
 
     def _split(self, a: float, b: float) -> tuple[int, float]:
         """(n, dt): [a, b] in n equal sub-steps of at most ``max_step_s`` (at least one)."""
-        n = max(1, math.ceil((b - a) / self.max_step_s - 1e-9))
-        return n, (b - a) / n
+        dt = ctypes.c_double()
+        n = _lib().ems_delay_split(self._ptr, a, b, ctypes.byref(dt))
+        if n < 0:
+            raise ValueError(f"DelayCompensator: [{a}, {b}] cannot be split into sub-steps")
+        return n, dt.value
 
     def substeps(self, t0: float, t1: float, cut: float | None = None) -> list[tuple]:
         """[(u, dt)]: the RK4 sub-steps over [t0, t1] (each of the
         :meth:`InputHistory.pieces` of constant input, cut at ``cut``, split into equal
         sub-steps of at most ``max_step_s``)."""
-        out = []
-        for a, b, u in self.history.pieces(t0, t1, cut):
-            n, dt = self._split(a, b)
-            out += [(u, dt)] * n
-        return out
+        c = (cut is not None, 0.0 if cut is None else cut)
+        while True:
+            U, DT = self._steps
+            n = _lib().ems_delay_substeps(self._ptr, t0, t1, *c, U.ctypes.data, DT.ctypes.data,
+                                          DT.size)  # fmt: skip
+            if n < 0:
+                raise ValueError(f"DelayCompensator: [{t0}, {t1}] needs more than "
+                                 f"{delay_c.MAX_SUBSTEPS} sub-steps")  # fmt: skip
+            if n <= DT.size:
+                return [(U[k].copy(), dt) for k, dt in enumerate(DT[:n].tolist())]
+            self._steps = (np.empty((n, NU)), np.empty(n))
 
     def fill(self, t0: float, t1: float, U: np.ndarray, DT: np.ndarray) -> bool:
         """:meth:`substeps` of [t0, t1] written into the rows of ``U`` (K, NU) and ``DT`` (K,),
-        as :func:`fill_segments` does; False (buffers unusable) when they need more than K."""
-        us, dts = [], []
-        for a, b, u in self.history.pieces(t0, t1):
-            n, dt = self._split(a, b)
-            us += [u] * n
-            dts += [dt] * n
-        k = len(dts)
-        if k > len(DT):
-            return False
-        U[:k] = us  # two writes in all (each numpy call costs ~1 us, whatever its size)
-        DT[:] = dts + [0.0] * (len(DT) - k)
-        return True
+        the rest of ``DT`` zeros (padding); False (buffers unusable) when they need more than
+        K (``ems_delay_fill``)."""
+        if not (U.flags.c_contiguous and DT.flags.c_contiguous and U.shape == (DT.size, NU)):
+            raise ValueError("DelayCompensator.fill: expected contiguous U (K, NU) and DT (K,)")
+        return bool(_lib().ems_delay_fill(self._ptr, t0, t1, U.ctypes.data, DT.ctypes.data,
+                                          DT.size))  # fmt: skip
 
     def propagate(self, t0: float, x0: np.ndarray, t1: float,
                   cut: float | None = None) -> np.ndarray:  # fmt: skip
         """State at ``t1`` from ``x0`` at ``t0`` under the recorded inputs (RK4, no wind; the
         sub-steps cut at ``cut`` too, see :meth:`InputHistory.pieces`)."""
         x = np.array(x0, float)
-        if t1 <= t0:
-            return x
-        steps = self.substeps(t0, t1, cut)
-        fc = self._fc
-        xin, U, DT, xn = fc.arg["x"], fc.arg["U"].T, fc.arg["DT"], fc.res["xn"]
-        xin[:] = x
-        for i in range(0, len(steps), _SEGMENTS):
-            if i:
-                xin[:] = xn
-            fill_segments(steps[i : i + _SEGMENTS], U, DT)
-            fc.call()
-        x = xn.copy()
-        x[IQ] /= np.linalg.norm(x[IQ])
+        if x.shape != (NX,):
+            raise ValueError(f"DelayCompensator.propagate: expected a state of {NX} entries")
+        out = self._x
+        if self._propagate(self._ptr, t0, x.ctypes.data, t1, cut is not None,
+                           0.0 if cut is None else cut, out.ctypes.data):  # fmt: skip
+            raise ValueError(f"DelayCompensator.propagate: [{t0}, {t1}] needs more than "
+                             f"{delay_c.MAX_SUBSTEPS} sub-steps")  # fmt: skip
+        x[:] = out
         return x
 
     def predict(self, t: float, x_meas: np.ndarray,
