@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..battery import BatteryParams
 from ..control.pid import PIDGains
-from ..solvers import ekf_c, pid_c, supervisor_c
+from ..solvers import delay_c, ekf_c, pid_c, shaping_c, supervisor_c
 from ..solvers.library import STRICT_FLAGS, _static, project_files
 from ..vehicle import model as M
 from .case import benchmark_case
@@ -89,7 +89,7 @@ CFLAGS ?= -O2
 STRICT = {strict}
 OBJ = ems_model.o riccati.o qp.o rti.o ems_platform.o closed_loop.o energympc_defaults.o
 EKF_OBJ = ems_ekf_model.o ems_ekf.o ems_ekf_defaults.o
-SUP_OBJ = ems_supervisor.o ems_pid_model.o ems_pid.o
+SUP_OBJ = ems_supervisor.o ems_pid_model.o ems_pid.o ems_shaping.o ems_delay_model.o ems_delay.o
 
 all: example_closed_loop example_ekf libenergympc_supervisor.a
 
@@ -140,7 +140,9 @@ def export_project(directory, cfg=None, params=None, constraints=None) -> list[P
     files["example_ekf.c"] = _static("example_ekf.c")
     # the supervisor's decision logic (issue 20, Build 1): the mode machine and the PID fallback
     files.update(supervisor_c.project_files())
+    files.update(shaping_c.project_files())  # the reference shaping
     files.update(pid_c.project_files(tuple(f.name for f in fields(PIDGains))))
+    files.update(delay_c.project_files())  # the delay compensation and the estimate check
     files["Makefile"] = MAKEFILE.format(strict=STRICT_FLAGS)
     with staged_folder(directory) as tmp:  # all the project or none of it
         for name, text in files.items():
