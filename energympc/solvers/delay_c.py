@@ -2,7 +2,9 @@
 
 ``ems_delay.c`` (API in ``energympc_delay.h``) holds the history of the commands sent, the
 pieces of constant input over an interval, the prediction of the state over them
-(:class:`energympc.control.delay.InputHistory`, ``Ring``, ``DelayCompensator``). The model's
+(:class:`energympc.control.delay.InputHistory`, ``Ring``, ``DelayCompensator``) and the check of
+the state estimate (:class:`energympc.supervisor.checks.EstimateCheck`: dead reckoning, the jump
+distances with libm's acos, the kept prediction). The model's
 RK4 step is CasADi's generated C of :func:`energympc.vehicle.model.get_model`
 (``ems_delay_step``, no wind), never typed in C. Generated: ``energympc_delay_dims.h`` and
 ``ems_delay_model.c``; ``energympc export-c`` writes the same files into the C project
@@ -30,6 +32,8 @@ FLAGS = (*_library.LIBRARY_FLAGS, "-fno-tree-slp-vectorize")
 #: EMS_DELAY_CAPACITY, EMS_DELAY_MAX_SUBSTEPS of energympc_delay.h
 CAPACITY = 1024
 MAX_SUBSTEPS = 100000
+#: ems_estimate_begin's results (EMS_EST_* of energympc_delay.h)
+EST_CHECK, EST_DEAD_RECKON, EST_HOVER = 1, 2, 3  # 0: finite, nothing to check
 
 
 @lru_cache(maxsize=1)
@@ -79,6 +83,7 @@ _BINDING_C = """
 #include <stddef.h>
 size_t ems_delay_binding_size(void) { return sizeof(ems_delay); }
 size_t ems_history_binding_size(void) { return sizeof(ems_history); }
+size_t ems_estimate_binding_size(void) { return sizeof(ems_estimate); }
 ems_history *ems_delay_binding_history(ems_delay *d) { return &d->history; }
 int ems_history_binding_count(const ems_history *h) { return h->count; }
 double ems_history_binding_keep_s(const ems_history *h) { return h->keep_s; }
@@ -120,17 +125,25 @@ def functions() -> ctypes.CDLL:
         "ems_history_entry_at": ([vp, d], i),
         "ems_history_binding_count": ([vp], i),
         "ems_history_binding_keep_s": ([vp], d),
+        "ems_estimate_init": ([vp, d, d, d], None),
+        "ems_estimate_reset": ([vp, d, vp], None),
+        "ems_estimate_start": ([vp, d, vp, vp, vp], i),
+        "ems_estimate_begin": ([vp, d, vp, vp, vp], i),
+        "ems_estimate_jump": ([vp, vp, vp, vp], i),
+        "ems_estimate_jump_fault": ([vp, vp], i),
+        "ems_estimate_accept": ([vp, d, vp, i, d, vp], None),
+        "ems_estimate_check": ([vp, vp, d, vp, vp, vp], i),
     }
     for name, (args, res) in sig.items():
         getattr(lib, name).argtypes = args
         getattr(lib, name).restype = res
-    for name in ("ems_delay_binding_size", "ems_history_binding_size"):
+    for name in ("ems_delay_binding_size", "ems_history_binding_size", "ems_estimate_binding_size"):
         getattr(lib, name).restype = ctypes.c_size_t
     return lib
 
 
 def new(kind: str) -> tuple[ctypes.Array, int]:
-    """(zeroed memory of an ``ems_<kind>``, its address): kind is delay or history."""
+    """(zeroed memory of an ``ems_<kind>``, its address): kind is delay, history or estimate."""
     lib = functions()
     mem = ctypes.create_string_buffer(getattr(lib, f"ems_{kind}_binding_size")())
     return mem, ctypes.addressof(mem)

@@ -1,10 +1,13 @@
-/* ems_delay.c - input-delay compensation (energympc_delay.h), the code
- * energympc/control/delay.py calls.
+/* ems_delay.c - input-delay compensation and the estimate check (energympc_delay.h).
+ *
+ * The code energympc/control/delay.py and energympc/supervisor/checks.py (EstimateCheck) call.
  * The numbers are computed in the order of the Python they replaced, so that a build without
  * FMA contraction gives its numbers bit for bit: numpy's norm of a short vector is one fused
  * multiply-add per entry, in order (OpenBLAS's ddot; as ems_pid.c), numpy's sum of four
  * products ((a0 + a1) + a2) + a3, Python's max(a, b) the first unless the second is larger,
- * bisect_right CPython's. */
+ * bisect_right CPython's. The angle of the jump check is libm's acos, as the supervisor's
+ * compiled period (CasADi's generated code) computes it: numpy's arccos (SVML on AVX-512
+ * hosts) differs from it in the last bit for a few per cent of arguments. */
 #include <math.h>
 
 #include "energympc_delay.h"
@@ -313,4 +316,126 @@ int ems_delay_propagate(ems_delay *d, double t0, const double *x0, double t1, in
   nq = sqrt(q2); /* np.linalg.norm of the quaternion */
   for (i = 0; i < 4; ++i) x[EMS_DELAY_IQ + i] /= nq;
   return 0;
+}
+
+/* ---- the estimate check -------------------------------------------------------------- */
+void ems_estimate_init(ems_estimate *e, double jump_position_m, double jump_velocity_mps,
+                       double jump_attitude_deg) {
+  e->jump_position_m = jump_position_m;
+  e->jump_velocity_mps = jump_velocity_mps;
+  e->jump_attitude_deg = jump_attitude_deg;
+  ems_estimate_reset(e, 0.0, 0);
+}
+
+static int all_finite(const double *x) {
+  int i;
+  for (i = 0; i < NX; ++i)
+    if (!isfinite(x[i])) return 0;
+  return 1;
+}
+
+void ems_estimate_reset(ems_estimate *e, double t0, const double *x0) {
+  e->has_t = e->has_good_t = e->has_x = e->has_next = 0;
+  if (x0 && all_finite(x0)) {
+    e->has_t = e->has_good_t = e->has_x = 1;
+    e->last_t = e->last_good_t = t0;
+    copy(e->last_x, x0, NX);
+  }
+}
+
+int ems_estimate_start(const ems_estimate *e, double t, double *t0, double *x0,
+                       double *x_pred) {
+  if (!(e->has_x && e->has_t && e->last_good_t == e->last_t && t > e->last_t)) return 0;
+  *t0 = e->last_t;
+  copy(x0, e->last_x, NX);
+  if (e->has_next && fabs(e->next_t - t) <= 1e-9) {
+    copy(x_pred, e->next_x, NX);
+    return 2;
+  }
+  return 1;
+}
+
+int ems_estimate_begin(const ems_estimate *e, double t, const double *x_meas, double *t0,
+                       double *x0) {
+  double unused[NX];
+  if (!x_meas || !all_finite(x_meas)) {
+    int i;
+    if (!e->has_x) {
+      for (i = 0; i < NX; ++i) x0[i] = 0.0; /* level, at rest at the origin */
+      x0[EMS_DELAY_IQ] = 1.0;
+      return EMS_EST_HOVER;
+    }
+    *t0 = e->last_t;
+    copy(x0, e->last_x, NX);
+    return EMS_EST_DEAD_RECKON;
+  }
+  return ems_estimate_start(e, t, t0, x0, unused) ? EMS_EST_CHECK : EMS_EST_OK;
+}
+
+/* |a - b| of 3 entries from k: numpy's norm, one fused multiply-add an entry */
+static double distance3(const double *a, const double *b, int k) {
+  double s = 0.0;
+  int i;
+  for (i = 0; i < 3; ++i) {
+    double e = a[k + i] - b[k + i];
+    s = fma(e, e, s);
+  }
+  return sqrt(s);
+}
+
+int ems_estimate_jump(const ems_estimate *e, const double *x_meas, const double *x_pred,
+                      double *jump) {
+  const double *q = x_meas + EMS_DELAY_IQ, *r = x_pred + EMS_DELAY_IQ;
+  /* quaternion.angle_error_rad: 2 acos(clip(|sum q r|, -1, 1)) */
+  double dot = fabs(((q[0] * r[0] + q[1] * r[1]) + q[2] * r[2]) + q[3] * r[3]);
+  dot = dot < -1.0 ? -1.0 : (dot > 1.0 ? 1.0 : dot);
+  jump[0] = distance3(x_meas, x_pred, EMS_DELAY_IP);
+  jump[1] = distance3(x_meas, x_pred, EMS_DELAY_IV);
+  jump[2] = 2.0 * acos(dot);
+  return ems_estimate_jump_fault(e, jump);
+}
+
+int ems_estimate_jump_fault(const ems_estimate *e, const double *jump) {
+  /* math.degrees: x * (180 / pi) */
+  return jump[0] > e->jump_position_m || jump[1] > e->jump_velocity_mps ||
+         jump[2] * (180.0 / 3.14159265358979323846) > e->jump_attitude_deg;
+}
+
+void ems_estimate_accept(ems_estimate *e, double t, const double *x, int nonfinite,
+                         double t_next, const double *x_next) {
+  if (!nonfinite) {
+    e->has_good_t = e->has_x = 1;
+    e->last_good_t = t;
+    copy(e->last_x, x, NX);
+    e->has_next = x_next != 0;
+    if (x_next) {
+      e->next_t = t_next;
+      copy(e->next_x, x_next, NX);
+    }
+  } else {
+    e->has_next = 0;
+  }
+  e->has_t = 1;
+  e->last_t = t;
+}
+
+int ems_estimate_check(const ems_estimate *e, ems_delay *d, double t, const double *x_meas,
+                       const double *jump, double *x) {
+  double t0 = 0.0, x0[NX], x_pred[NX], dist[3];
+  int code;
+  if (jump) {
+    copy(x, x_meas, NX);
+    return ems_estimate_jump_fault(e, jump) ? EMS_EST_JUMP : 0;
+  }
+  code = ems_estimate_begin(e, t, x_meas, &t0, x0);
+  if (code == EMS_EST_HOVER) {
+    copy(x, x0, NX);
+    return EMS_EST_NONFINITE;
+  }
+  if (code == EMS_EST_DEAD_RECKON)
+    return ems_delay_propagate(d, t0, x0, t, 0, 0.0, x) ? -1 : EMS_EST_NONFINITE;
+  copy(x, x_meas, NX);
+  if (code == EMS_EST_OK) return 0;
+  if (ems_delay_propagate(d, t0, x0, t, 0, 0.0, x_pred)) return -1;
+  return ems_estimate_jump(e, x_meas, x_pred, dist) ? EMS_EST_JUMP : 0;
 }

@@ -1,5 +1,6 @@
-/* energympc_delay.h - input-delay compensation in C99 (report 2.2.7, 5.2, 6): the code
- * energympc/control/delay.py (InputHistory, Ring, DelayCompensator) calls.
+/* energympc_delay.h - input-delay compensation and the state-estimate check in C99 (report
+ * 2.2.7, 5.2, 6): the code energympc/control/delay.py (InputHistory, Ring, DelayCompensator) and
+ * energympc/supervisor/checks.py (EstimateCheck) call.
  *
  * A command computed at t acts from t + d; the inputs acting over [t, t + d] were all sent
  * before t. ems_delay_propagate predicts a state over [t0, t1] under those inputs: the interval
@@ -8,11 +9,16 @@
  * CasADi-generated model step (ems_delay_step, ems_delay_model.c; no wind), the quaternion
  * normalised at the end.
  *
+ * The estimate check: a non-finite estimate is replaced by dead reckoning from the last finite
+ * one; a finite one more than jump_position_m / jump_velocity_mps / jump_attitude_deg off the
+ * one-period prediction from the previous period's estimate is a state jump.
+ *
  * No allocation (the caller owns the structs), no system call. Fixed worst case per call:
  * ems_history_add: EMS_DELAY_NU copies to each of at most EMS_DELAY_MAX_RINGS rings, and drops
  * at most EMS_DELAY_CAPACITY old commands; the history's queries visit at most its
  * EMS_DELAY_CAPACITY commands; ems_delay_propagate makes at most EMS_DELAY_MAX_SUBSTEPS model
- * steps (longer intervals are refused: it returns -1).
+ * steps (longer intervals are refused: it returns -1); ems_estimate_* a copy of EMS_DELAY_NX
+ * doubles and three norms, plus one ems_delay_propagate in ems_estimate_check.
  */
 #ifndef ENERGYMPC_DELAY_H
 #define ENERGYMPC_DELAY_H
@@ -104,5 +110,50 @@ int ems_delay_fill(const ems_delay *d, double t0, double t1, double *u, double *
  * normalised); 0, or -1 (x untouched) when it needs more than EMS_DELAY_MAX_SUBSTEPS steps. */
 int ems_delay_propagate(ems_delay *d, double t0, const double *x0, double t1, int has_cut,
                         double cut, double *x);
+
+/* ---- the estimate check -------------------------------------------------------------- */
+#define EMS_EST_OK 0           /* ems_estimate_begin: finite, nothing to check against */
+#define EMS_EST_CHECK 1        /* finite: predict (t0, x0) -> t and call ems_estimate_jump */
+#define EMS_EST_DEAD_RECKON 2  /* non-finite: the state is the prediction (t0, x0) -> t */
+#define EMS_EST_HOVER 3        /* non-finite, never a finite one: the state is x0 (hover) */
+#define EMS_EST_NONFINITE 1    /* fault bits of ems_estimate_check */
+#define EMS_EST_JUMP 2
+
+typedef struct {
+  double jump_position_m, jump_velocity_mps, jump_attitude_deg; /* thresholds */
+  int has_t, has_good_t, has_x, has_next;
+  double last_t;      /* the last period's time [s] */
+  double last_good_t; /* the last period with a finite estimate [s] */
+  double last_x[EMS_DELAY_NX]; /* the last finite estimate */
+  double next_t;      /* a prediction from last_x kept for the next check: its time [s] */
+  double next_x[EMS_DELAY_NX];
+} ems_estimate;
+
+void ems_estimate_init(ems_estimate *e, double jump_position_m, double jump_velocity_mps,
+                       double jump_attitude_deg);
+/* Forget the past; x0 (NULL: none; kept when finite) is the estimate at t0. */
+void ems_estimate_reset(ems_estimate *e, double t0, const double *x0);
+/* Where the jump check at t predicts from: 0 (nothing to check), else (t0, x0) and 1, or 2
+ * with x_pred the state at t kept by the last accept (within 1e-9 s of t). */
+int ems_estimate_start(const ems_estimate *e, double t, double *t0, double *x0,
+                       double *x_pred);
+/* What the check of x_meas at t needs (EMS_EST_*; x_meas NULL: not a state of EMS_DELAY_NX
+ * entries), and (t0, x0) to predict from. */
+int ems_estimate_begin(const ems_estimate *e, double t, const double *x_meas, double *t0,
+                       double *x0);
+/* The distances (dp [m], dv [m/s], da [rad]) of x_meas from x_pred into jump; 1 when beyond a
+ * threshold (ems_estimate_jump_fault). */
+int ems_estimate_jump(const ems_estimate *e, const double *x_meas, const double *x_pred,
+                      double *jump);
+int ems_estimate_jump_fault(const ems_estimate *e, const double *jump);
+/* End of the period at t: x becomes the next check's reference unless it was non-finite;
+ * x_next (NULL: none): the state at t_next predicted from x, kept for the next check. */
+void ems_estimate_accept(ems_estimate *e, double t, const double *x, int nonfinite,
+                         double t_next, const double *x_next);
+/* The whole check of x_meas at t (jump: the distances computed already, or NULL) with d's
+ * predictions: the state to control from into x, the EMS_EST_NONFINITE / EMS_EST_JUMP bits
+ * returned (-1: a prediction was refused, x not set). */
+int ems_estimate_check(const ems_estimate *e, ems_delay *d, double t, const double *x_meas,
+                       const double *jump, double *x);
 
 #endif

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from ..battery import propulsion
-from ..solvers import supervisor_c
+from ..solvers import delay_c, supervisor_c
 from ..solvers.codegen import compile_functions
 from ..vehicle import quaternion as quat
 from ..vehicle.model import (
@@ -30,7 +30,6 @@ from ..vehicle.model import (
     IPD,
     IQ,
     ISOC,
-    IV,
     NP,
     NX,
     _effective_throttle_for_thrust,
@@ -43,22 +42,15 @@ from ..vehicle.parameters import Params
 from .config import V_MARGIN_CELL_V, SupervisorConfig
 from .shaping import landing_time_s
 
-# a kept prediction is for the check at t when its time is within this of t [s] (the periods
-# of a loop add up in floating point)
-_SAME_TIME_S = 1e-9
-
 
 # --------------------------------------------------------------------------------------------
-def hover_state() -> np.ndarray:
-    """The level, resting state at the origin (the estimate when none was ever finite)."""
-    x = np.zeros(NX)
-    x[9] = 1.0
-    return x
-
-
 class EstimateCheck:
     """Faults of the state estimate. ``propagate(t0, x0, t1)`` predicts the state at ``t1``
     from ``x0`` at ``t0`` under the inputs sent meanwhile (the delay compensator's model).
+    The decisions, the jump distances (libm's acos, as the compiled period) and the state kept
+    between periods are ``ems_estimate_*`` of ``ems_delay.c``
+    (:mod:`energympc.solvers.delay_c`); this class predicts through ``propagate`` and names
+    the faults.
 
     Example::
 
@@ -70,33 +62,45 @@ class EstimateCheck:
     ``accept`` may also keep the prediction of the next estimate from ``x``, (t_next, x_next):
     the supervisor's delay prediction passes through the next measurement time, and the next
     check compares with that state instead of integrating the same interval again
-    (:meth:`start` hands it out when its time is the check's).
+    (:meth:`start` hands it out when its time is the check's, within 1e-9 s).
     """
 
     def __init__(self, cfg: SupervisorConfig, propagate: Callable):
         self.cfg, self.propagate = cfg, propagate
+        lib = delay_c.functions()
+        self._mem, self._ptr = delay_c.new("estimate")
+        lib.ems_estimate_init(self._ptr, cfg.jump_position_m, cfg.jump_velocity_mps,
+                              cfg.jump_attitude_deg)  # fmt: skip
+        self._t0 = ctypes.c_double()
+        self._t0_ptr = ctypes.addressof(self._t0)
+        # the arrays handed over are copied into these (a pointer lookup costs more than a copy)
+        self._x0, self._x, self._x_next, self._x_meas, self._scratch = np.empty((5, NX))
+        self._x0_ptr, self._x_ptr, self._x_next_ptr, self._x_meas_ptr, self._scratch_ptr = (
+            a.ctypes.data for a in (self._x0, self._x, self._x_next, self._x_meas, self._scratch)
+        )
+        self._jump = (ctypes.c_double * 3)()  # dp [m], dv [m/s], da [rad]
+        self._jump_ptr = ctypes.addressof(self._jump)
+        self._start, self._begin = lib.ems_estimate_start, lib.ems_estimate_begin
+        self._jump_c, self._fault = lib.ems_estimate_jump, lib.ems_estimate_jump_fault
+        self._accept, self._reset = lib.ems_estimate_accept, lib.ems_estimate_reset
+        self._next_x = None  # the x_next of the last accept: start hands out this very object
         self.reset()
 
     def reset(self, t0: float | None = None, x0: np.ndarray | None = None) -> None:
-        self.last_t: float | None = None
-        self.last_good_t: float | None = None
-        self.last_x: np.ndarray | None = None  # last finite estimate
-        self.next: tuple[float, np.ndarray] | None = None  # (t, x) predicted from last_x
-        if x0 is not None:
-            x0 = np.asarray(x0, float)
-            if x0.shape == (NX,) and np.all(np.isfinite(x0)):
-                self.last_t = self.last_good_t = t0
-                self.last_x = x0.copy()
+        """Forget the past; ``x0`` (kept when finite, of NX entries) is the estimate at ``t0``."""
+        x0 = None if x0 is None else np.ascontiguousarray(x0, float)
+        keep = t0 is not None and x0 is not None and x0.shape == (NX,)
+        self._reset(self._ptr, float(t0) if keep else 0.0, x0.ctypes.data if keep else None)
+        self._next_x = None
 
     def start(self, t: float) -> tuple[float, np.ndarray, np.ndarray | None] | None:
         """(t0, x0, x_pred): where the jump check at ``t`` predicts from (the previous period's
         finite estimate) and the prediction from it at ``t`` kept by :meth:`accept` (None when
         none was, or for another time); None when there is nothing to check against."""
-        if self.last_x is not None and self.last_good_t == self.last_t and t > self.last_t:
-            nxt = self.next
-            x_pred = nxt[1] if nxt is not None and abs(nxt[0] - t) <= _SAME_TIME_S else None
-            return self.last_t, self.last_x, x_pred
-        return None
+        code = self._start(self._ptr, t, self._t0_ptr, self._x0_ptr, self._scratch_ptr)
+        if not code:
+            return None
+        return self._t0.value, self._x0.copy(), self._next_x if code == 2 else None
 
     def check(self, t: float, x_meas: np.ndarray, jump=None) -> tuple[np.ndarray, list[str]]:
         """State to control from at ``t`` [s], and the faults of the estimate: ``state_jump``
@@ -106,27 +110,26 @@ class EstimateCheck:
         distances (dp [m], dv [m/s], da [rad]) of ``x_meas`` from the prediction from
         :meth:`start`, when already computed (:mod:`.kernels`, for a finite ``x_meas`` of the
         right shape); else ``propagate`` predicts."""
-        cfg = self.cfg
         x_meas = np.asarray(x_meas, float)
-        faults = []
-        if jump is None and (x_meas.shape != (NX,) or not np.isfinite(x_meas).all()):
-            faults.append("nonfinite_state")
-            if self.last_x is None:
-                return hover_state(), faults
-            return self.propagate(self.last_t, self.last_x, t), faults
-        start = self.start(t) if jump is None else None
-        if start is not None:
-            x_pred = self.propagate(start[0], start[1], t)
-            dp = np.linalg.norm(x_meas[IP] - x_pred[IP])
-            dv = np.linalg.norm(x_meas[IV] - x_pred[IV])
-            da = float(quat.angle_error_rad(x_meas[IQ], x_pred[IQ]))
-            jump = (dp, dv, da)
         if jump is not None:
-            dp, dv, da = jump
-            if (dp > cfg.jump_position_m or dv > cfg.jump_velocity_mps
-                    or math.degrees(da) > cfg.jump_attitude_deg):  # fmt: skip
-                faults.append("state_jump")
-        return x_meas, faults
+            self._jump[:] = jump
+            return x_meas, (["state_jump"] if self._fault(self._ptr, self._jump_ptr) else [])
+        xm = None
+        if x_meas.shape == (NX,):
+            self._x_meas[:] = x_meas
+            xm = self._x_meas_ptr
+        code = self._begin(self._ptr, t, xm, self._t0_ptr, self._x0_ptr)
+        x0 = self._x0.copy()
+        if code == delay_c.EST_HOVER:  # never a finite estimate: level, at rest at the origin
+            return x0, ["nonfinite_state"]
+        if code == delay_c.EST_DEAD_RECKON:
+            return self.propagate(self._t0.value, x0, t), ["nonfinite_state"]
+        if code != delay_c.EST_CHECK:  # finite, nothing to check it against
+            return x_meas, []
+        x_pred = self.propagate(self._t0.value, x0, t)
+        self._scratch[:] = x_pred
+        jumped = self._jump_c(self._ptr, xm, self._scratch_ptr, self._jump_ptr)
+        return x_meas, (["state_jump"] if jumped else [])
 
     def accept(self, t: float, x: np.ndarray, faults: list[str],
                predicted: tuple[float, np.ndarray] | None = None) -> None:  # fmt: skip
@@ -134,13 +137,18 @@ class EstimateCheck:
         unless the estimate was non-finite (the first finite one after it is not checked);
         ``predicted`` = (t_next, x_next): the state at t_next predicted from ``x`` under the
         inputs sent (kept for the next check)."""
-        if "nonfinite_state" not in faults:
-            self.last_good_t = t
-            self.last_x = np.array(x, float)
-            self.next = predicted
-        else:
-            self.next = None
-        self.last_t = t
+        self._next_x = None
+        if "nonfinite_state" in faults:
+            self._accept(self._ptr, t, None, 1, 0.0, None)
+            return
+        self._x[:] = x
+        if predicted is None:
+            self._accept(self._ptr, t, self._x_ptr, 0, 0.0, None)
+            return
+        t_next, x_next = predicted
+        self._x_next[:] = x_next
+        self._accept(self._ptr, t, self._x_ptr, 0, t_next, self._x_next_ptr)
+        self._next_x = x_next
 
 
 # --------------------------------------------------------------------------------------------
