@@ -75,6 +75,21 @@ def test_a_nan_estimate_is_dead_reckoned_with_the_delay_compensators_prediction(
     assert x[IQ.start] == 1.0 and np.count_nonzero(x) == 1
 
 
+def test_non_finite_estimates_in_a_row_are_dead_reckoned_from_the_last_finite_ones_time(comp):
+    """Three non-finite periods after a finite estimate at 0.02 s: each period's state is the
+    prediction over the whole gap from that estimate, not one period from a stale time."""
+    x0 = state()
+    mem, e = estimate(0.02, x0)
+    bad, x = np.full(NX, np.nan), np.empty(NX)
+    moved = []
+    for t in (0.04, 0.06, 0.08):
+        assert LIB.ems_estimate_check(e, comp._ptr, t, ptr(bad), None, ptr(x)) == NONFINITE
+        assert np.array_equal(x, comp.propagate(0.02, x0, t))
+        moved.append(np.linalg.norm(x[IP] - x0[IP]))
+        LIB.ems_estimate_accept(e, t, None, 1, 0.0, None)
+    assert moved[0] < moved[1] < moved[2]  # it keeps moving with the elapsed time
+
+
 def test_the_distances_are_euclidean_and_the_angle_libm_acos():
     rng = np.random.default_rng(11)
     mem, e = estimate()

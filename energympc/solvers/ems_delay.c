@@ -365,7 +365,9 @@ int ems_estimate_begin(const ems_estimate *e, double t, const double *x_meas, do
       x0[EMS_DELAY_IQ] = 1.0;
       return EMS_EST_HOVER;
     }
-    *t0 = e->last_t;
+    /* from the last finite estimate at its own time: after several non-finite periods in a
+     * row, the prediction spans all of them (from last_t it would lag a period per extra one) */
+    *t0 = e->last_good_t;
     copy(x0, e->last_x, NX);
     return EMS_EST_DEAD_RECKON;
   }
