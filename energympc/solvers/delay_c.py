@@ -8,8 +8,8 @@ distances with libm's acos, the kept prediction). The model's
 RK4 step is CasADi's generated C of :func:`energympc.vehicle.model.get_model`
 (``ems_delay_step``, no wind), never typed in C. Generated: ``energympc_delay_dims.h`` and
 ``ems_delay_model.c``; ``energympc export-c`` writes the same files into the C project
-(:func:`project_files`). Built with the solver library's flags (no FMA contraction;
-:data:`FLAGS`), cached by a hash of its source.
+(:func:`project_files`). Built with the solver library's flags (no FMA contraction, no SLP
+vectorisation; :data:`energympc.solvers.library.PART_FLAGS`), cached by a hash of its source.
 
 Per-call cost: a ctypes call on preallocated buffers (the arguments converted by the
 function's ``argtypes``).
@@ -27,8 +27,6 @@ from ..vehicle import model as M
 from . import codegen
 from . import library as _library
 
-#: the solver library's flags without SLP vectorisation (as :data:`.pid_c.FLAGS`)
-FLAGS = (*_library.LIBRARY_FLAGS, "-fno-tree-slp-vectorize")
 #: EMS_DELAY_CAPACITY, EMS_DELAY_MAX_SUBSTEPS of energympc_delay.h
 CAPACITY = 1024
 MAX_SUBSTEPS = 100000
@@ -95,10 +93,7 @@ def build_library() -> Path:
     """Path of the cached shared library of the C delay compensation."""
     files = project_files()
     files["ems_delay_binding.c"] = _BINDING_C
-    so = codegen.compile_shared(_library.library_source(None, files), "ems_delay", FLAGS)
-    if so is None:
-        raise RuntimeError("energympc: the C delay compensation needs a C compiler (gcc)")
-    return so
+    return _library.build_part(files, "ems_delay", "the C delay compensation")
 
 
 @lru_cache(maxsize=1)

@@ -37,6 +37,10 @@ STATUS = {0: "ok", 1: "max_iter", 2: "infeasible", 3: "nonfinite", 4: "factoriza
 # the library's own flags: no FMA contraction, so that it computes what a strict -std=c99 build
 # (the export, any target) computes, to the last bit where libm agrees
 LIBRARY_FLAGS = (*codegen.DEFAULT_FLAGS, "-ffp-contract=off")
+# the supervisor's parts in C (pid_c, supervisor_c, shaping_c, delay_c): also without SLP
+# vectorisation, as GCC 12 fuses some vectorised multiply-adds even under -ffp-contract=off, and
+# these must compute what the Python they replaced computed, bit for bit
+PART_FLAGS = (*LIBRARY_FLAGS, "-fno-tree-slp-vectorize")
 STRICT_FLAGS = "-std=c99 -Wall -Wextra -Werror -pedantic"
 
 _DEF = re.compile(r"^(?:static |CASADI_SYMBOL_EXPORT )[^;=]*?\b\w+\((.*)\)\s*\{\s*$")
@@ -189,6 +193,15 @@ def library_source(ocp, files: dict[str, str] | None = None) -> str:
             private = sorted({m for m in _MACRO.findall(body) if not m.startswith("EMS_")})
             parts.append("".join(f"#undef {m}\n" for m in private if m != "_POSIX_C_SOURCE"))
     return "".join(parts)
+
+
+def build_part(files: dict[str, str], name: str, what: str) -> Path:
+    """Path of the cached shared library of one of the supervisor's C parts (``files``: name ->
+    text, in build order; :data:`PART_FLAGS`); ``what`` names it in the error without gcc."""
+    so = codegen.compile_shared(library_source(None, files), name, PART_FLAGS)
+    if so is None:
+        raise RuntimeError(f"energympc: {what} needs a C compiler (gcc)")
+    return so
 
 
 _BUILT: dict[tuple, Path] = {}

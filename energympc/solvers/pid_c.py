@@ -8,7 +8,8 @@ in C. Generated: ``energympc_pid_dims.h`` (sizes, the parameter vector's and the
 the knots of the pack's OCV and R0 curves) and ``ems_pid_model.c``. :class:`PidC` is what
 :class:`~energympc.control.pid.CascadedPID` calls; ``energympc export-c`` writes the same files
 into the C project (:func:`project_files`). Built with the solver library's flags (no FMA
-contraction; :data:`FLAGS`), cached by a hash of its source.
+contraction, no SLP vectorisation;
+:data:`energympc.solvers.library.PART_FLAGS`), cached by a hash of its source.
 """
 
 from __future__ import annotations
@@ -25,11 +26,6 @@ from ..battery import ocv
 from ..vehicle import model as M
 from . import codegen
 from . import library as _library
-
-#: The solver library's flags, and no SLP vectorisation: GCC 12's SLP vectoriser turns pairs
-#: like ``x*z + w*y``, ``y*z - w*x`` into one vfmsubadd (fused) even under -ffp-contract=off, which
-#: moves the last bit of the PID's numbers away from the Python expressions it mirrors.
-FLAGS = (*_library.LIBRARY_FLAGS, "-fno-tree-slp-vectorize")
 
 #: the parameters the C reads, by their macro (EMS_PID_P_<NAME>)
 _PARAMS = ("mass_kg", "jxx", "jyy", "jzz", "rz_m", "thrust_c2", "thrust_c1", "thrust_c0",
@@ -119,10 +115,7 @@ def build_library(gains: tuple[str, ...]) -> Path:
     """Path of the cached shared library of the C PID."""
     files = project_files(gains)
     files["ems_pid_binding.c"] = _BINDING_C
-    so = codegen.compile_shared(_library.library_source(None, files), "ems_pid", FLAGS)
-    if so is None:
-        raise RuntimeError("energympc: the C PID needs a C compiler (gcc)")
-    return so
+    return _library.build_part(files, "ems_pid", "the C PID")
 
 
 class PidInfo(ctypes.Structure):

@@ -4,8 +4,8 @@
 shift, the hold-and-land decision with its phases and knots, the touchdown test and the
 offset-free integrator that :class:`energympc.supervisor.shaping.ReferenceShaper` (and its
 ``Clamped``, ``Shifted``) run; ``energympc export-c`` writes the same files into the C project
-(:func:`project_files`). Built with the solver library's flags without SLP vectorisation (as
-:data:`.pid_c.FLAGS`), cached by a hash of its source.
+(:func:`project_files`). Built with the solver library's flags without SLP vectorisation
+(:data:`energympc.solvers.library.PART_FLAGS`), cached by a hash of its source.
 
 Per-call cost: a ctypes call on a preallocated structure, the arguments converted by the
 function's ``argtypes`` (no numpy on the way).
@@ -17,9 +17,7 @@ import ctypes
 from functools import lru_cache
 from pathlib import Path
 
-from . import codegen
 from . import library as _library
-from .pid_c import FLAGS
 
 NREF = 13  # EMS_SHAPE_NREF
 #: ems_shaper_safe's bits EMS_SHAPE_LANDING and EMS_SHAPE_NOTE (EMS_SHAPE_CLAMPED = 2 is the
@@ -36,11 +34,8 @@ def project_files() -> dict[str, str]:
 @lru_cache(maxsize=1)
 def build_library() -> Path:
     """Path of the cached shared library of the C reference shaping."""
-    source = _library.library_source(None, project_files())
-    so = codegen.compile_shared(source, "ems_shaping", FLAGS)
-    if so is None:
-        raise RuntimeError("energympc: the supervisor's C reference shaping needs a C compiler")
-    return so
+    return _library.build_part(project_files(), "ems_shaping",
+                               "the supervisor's C reference shaping")  # fmt: skip
 
 
 class ShaperC(ctypes.Structure):

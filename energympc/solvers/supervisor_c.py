@@ -5,7 +5,8 @@
 of successive plans (:class:`energympc.supervisor.checks.PrimaryCheck`, ``PlanCheck``);
 ``energympc export-c`` writes the same files into the C project (:func:`project_files`). The
 library is built on demand with the solver library's flags (no FMA contraction: the numbers
-are those of the documented order, bit for bit; :data:`FLAGS`), cached by a hash of its
+are those of the documented order, bit for bit;
+:data:`energympc.solvers.library.PART_FLAGS`), cached by a hash of its
 source (:func:`energympc.solvers.codegen.compile_shared`).
 
 Per-call cost: a ctypes call on preallocated buffers, the arguments converted by the function's
@@ -18,15 +19,11 @@ import ctypes
 from functools import lru_cache
 from pathlib import Path
 
-from . import codegen
 from . import library as _library
 
 #: the EMS_MODE_* codes of energympc_supervisor.h, in order
 MODES = ("nmpc", "fallback", "landed")
 NU = 4  # EMS_SUP_NU
-#: the solver library's flags without SLP vectorisation (as :data:`.pid_c.FLAGS`: GCC 12 fuses
-#: some vectorised multiply-adds even under -ffp-contract=off)
-FLAGS = (*_library.LIBRARY_FLAGS, "-fno-tree-slp-vectorize")
 
 
 def project_files() -> dict[str, str]:
@@ -38,11 +35,7 @@ def project_files() -> dict[str, str]:
 @lru_cache(maxsize=1)
 def build_library() -> Path:
     """Path of the cached shared library of the C supervisor logic."""
-    source = _library.library_source(None, project_files())
-    so = codegen.compile_shared(source, "ems_supervisor", FLAGS)
-    if so is None:
-        raise RuntimeError("energympc: the supervisor's C logic needs a C compiler (gcc)")
-    return so
+    return _library.build_part(project_files(), "ems_supervisor", "the supervisor's C logic")
 
 
 class ModesC(ctypes.Structure):
