@@ -11,6 +11,7 @@
 #include <math.h>
 
 #include "energympc_pid.h"
+#include "ems_pymath.h"
 
 #define G(k) (c->gains[EMS_PID_G_##k])
 #define P(k) (c->p[EMS_PID_P_##k])
@@ -44,42 +45,12 @@ static double py_mod(double x, double y) {
   }
   return m;
 }
-/* Python's math.hypot(x, y): not libm's hypot (they differ in the last bit now and then) but
- * CPython's correctly rounded-in-practice scheme: both squares scaled to [0.5, 1) by a power of
- * two and summed with their rounding errors kept (exact products by fma, exact sums of a
- * larger and a smaller term), a square root, then one Newton correction with the residual. */
-static void two_sum_fast(double *sum, double add, double *err) {
-  double t = *sum + add; /* |*sum| >= |add| */
-  *err += (*sum - t) + add;
-  *sum = t;
-}
+/* Python's math.hypot(x, y) (ems_pymath.h: CPython's algorithm, not libm's hypot) */
 static double py_hypot(double x, double y) {
-  double v[2], m, s, csum = 1.0, e_prod = 0.0, e_sum = 0.0, h, sq, r;
-  int i, e;
-  v[0] = fabs(x);
-  v[1] = fabs(y);
-  m = 0.0;
-  for (i = 0; i < 2; ++i)
-    if (v[i] > m) m = v[i];
-  if (isinf(m)) return m;
-  if (isnan(x) || isnan(y)) return NAN;
-  if (m == 0.0) return m;
-  frexp(m, &e);
-  if (e < -1023) return DBL_MIN * py_hypot(v[0] / DBL_MIN, v[1] / DBL_MIN); /* subnormal */
-  s = ldexp(1.0, -e);
-  for (i = 0; i < 2; ++i) {
-    double a = v[i] * s;
-    sq = a * a;
-    e_prod += fma(a, a, -sq);
-    two_sum_fast(&csum, sq, &e_sum);
-  }
-  h = sqrt(csum - 1.0 + (e_prod + e_sum));
-  sq = -h * h;
-  e_prod += fma(-h, h, -sq);
-  two_sum_fast(&csum, sq, &e_sum);
-  r = csum - 1.0 + (e_prod + e_sum);
-  h += r / (2.0 * h);
-  return h / s;
+  double v[2];
+  v[0] = x;
+  v[1] = y;
+  return ems_py_hypot(v, 2);
 }
 static double dot(const double *a, const double *b, int n) {
   double s = 0.0;

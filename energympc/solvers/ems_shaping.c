@@ -8,6 +8,7 @@
 #include <math.h>
 
 #include "energympc_shaping.h"
+#include "ems_pymath.h"
 
 #define IV 0 /* v_w: entries 0..2 of a state or reference row */
 #define IP 6 /* p_w: 6..8 */
@@ -15,48 +16,6 @@
 
 static double py_min(double a, double b) { return b < a ? b : a; }
 static double py_max(double a, double b) { return b > a ? b : a; }
-
-/* CPython's math.hypot(*v) of n entries (Modules/mathmodule.c, vector_norm): the squares,
- * scaled to [0.5, 1) by a power of two, summed with their rounding errors kept (exact products
- * by fma, exact sums of a larger and a smaller term), a square root, then one Newton
- * correction with the residual. */
-static void two_sum_fast(double *sum, double add, double *err) {
-  double t = *sum + add; /* |*sum| >= |add| */
-  *err += (*sum - t) + add;
-  *sum = t;
-}
-static double py_hypot(const double *v, int n) {
-  double a[3], m = 0.0, s, csum = 1.0, e_prod = 0.0, e_sum = 0.0, h, sq, r;
-  int i, e, nan = 0;
-  for (i = 0; i < n; ++i) {
-    a[i] = fabs(v[i]);
-    nan |= isnan(a[i]);
-    if (a[i] > m) m = a[i];
-  }
-  if (isinf(m)) return m;
-  if (nan) return NAN;
-  if (m == 0.0 || n <= 1) return m;
-  frexp(m, &e);
-  if (e < -1023) { /* subnormal: scaled up first */
-    double b[3];
-    for (i = 0; i < n; ++i) b[i] = a[i] / DBL_MIN;
-    return DBL_MIN * py_hypot(b, n);
-  }
-  s = ldexp(1.0, -e);
-  for (i = 0; i < n; ++i) {
-    double x = a[i] * s;
-    sq = x * x;
-    e_prod += fma(x, x, -sq);
-    two_sum_fast(&csum, sq, &e_sum);
-  }
-  h = sqrt(csum - 1.0 + (e_prod + e_sum));
-  sq = -h * h;
-  e_prod += fma(-h, h, -sq);
-  two_sum_fast(&csum, sq, &e_sum);
-  r = csum - 1.0 + (e_prod + e_sum);
-  h += r / (2.0 * h);
-  return h / s;
-}
 
 void ems_shaper_reset(ems_shaper *s) {
   int i;
@@ -151,8 +110,8 @@ int ems_shaper_integrate(ems_shaper *s, const double *x, const double *r, int cl
     r = rc;
   }
   for (i = 0; i < 3; ++i) e[i] = r[IP + i] - x[IP + i];
-  if (!(py_hypot(e, 3) < s->integral_zone_m && py_hypot(x + IV, 3) < 0.5 &&
-        py_hypot(r + IV, 3) < 0.05))
+  if (!(ems_py_hypot(e, 3) < s->integral_zone_m && ems_py_hypot(x + IV, 3) < 0.5 &&
+        ems_py_hypot(r + IV, 3) < 0.05))
     return 0;
   for (i = 0; i < 3; ++i) s->offset_m[i] = py_min(py_max(s->offset_m[i] + k * e[i] * T, -lim), lim);
   return 1;

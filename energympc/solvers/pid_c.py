@@ -91,7 +91,8 @@ def project_files(gains: tuple[str, ...]) -> dict[str, str]:
     """The PID's C files (name -> text), in build order."""
     src = _library.strict_c(codegen.c_source(model_functions(), "ems_pid_model"))
     return {"energympc_pid_dims.h": dims_header(gains),
-            "energympc_pid.h": _library._static("energympc_pid.h"), "ems_pid_model.c": src,
+            "energympc_pid.h": _library._static("energympc_pid.h"),
+            "ems_pymath.h": _library._static("ems_pymath.h"), "ems_pid_model.c": src,
             "ems_pid.c": _library._static("ems_pid.c")}  # fmt: skip
 
 

@@ -28,6 +28,7 @@ LANDING, NOTE = 1, 4
 def project_files() -> dict[str, str]:
     """The shaping's C files (name -> text), in build order."""
     return {"energympc_shaping.h": _library._static("energympc_shaping.h"),
+            "ems_pymath.h": _library._static("ems_pymath.h"),
             "ems_shaping.c": _library._static("ems_shaping.c")}  # fmt: skip
 
 
