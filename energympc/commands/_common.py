@@ -204,3 +204,21 @@ def plant_options(args):
         mismatch=args.mismatch, seed=args.seed, delay_ms=args.delay_ms,
         plant_rate_hz=args.plant_rate, control_rate_hz=args.control_rate,
     )  # fmt: skip
+
+
+def add_link_arguments(p, manoeuvre_help: str) -> None:
+    """The options ``fly`` and ``sitl`` share: the transport, the manoeuvre and the files, the
+    DDS domain, the real-time priority and the bag."""
+    p.add_argument("--link", choices=["dds"], default="dds",
+                   help="the transport (dds: Cyclone DDS with the ROS 2 names)")  # fmt: skip
+    p.add_argument("--manoeuvre", default="relocate_2m", metavar="NAME", help=manoeuvre_help)
+    p.add_argument("--manoeuvres", metavar="FILE", help="manoeuvre file (default: shipped)")
+    p.add_argument("--params", metavar="FILE", help="parameter file (default: shipped)")
+    p.add_argument("--constraints", metavar="FILE", help="constraints file (default: shipped)")
+    p.add_argument(
+        "--domain", type=int, metavar="ID", help="DDS domain id (default: $ROS_DOMAIN_ID, else 0)"
+    )
+    p.add_argument("--priority", type=int, default=0, metavar="P",
+                   help="run under SCHED_FIFO at priority P (1-99; needs root or CAP_SYS_NICE; "
+                        "default 0: the normal scheduler)")  # fmt: skip
+    p.add_argument("--record", metavar="BAG", help="write what passed on the link as a ROS 2 bag")

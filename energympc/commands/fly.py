@@ -18,26 +18,22 @@ fallbacks and rearms with the timings. Unless CYCLONEDDS_URI is set, DDS runs on
 
 from __future__ import annotations
 
-from ._common import add_battery_estimate_argument, finite_float, positive_float, print_json
+from ._common import (
+    add_battery_estimate_argument,
+    add_link_arguments,
+    finite_float,
+    positive_float,
+    print_json,
+)
 
 HELP = (
-    "fly the supervised controller (Python until the supervisor is exported to C) in real "
-    "time against a vehicle on the DDS link (PX4 topics)"
+    "fly the supervised controller (composed in Python, its parts in C; one C entry point is "
+    "to come) in real time against a vehicle on the DDS link (PX4 topics)"
 )
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--link", choices=["dds"], default="dds",
-                   help="the transport (dds: Cyclone DDS with the ROS 2 names)")  # fmt: skip
-    p.add_argument(
-        "--manoeuvre",
-        default="relocate_2m",
-        metavar="NAME",
-        help="the reference to fly (default relocate_2m)",
-    )
-    p.add_argument("--manoeuvres", metavar="FILE", help="manoeuvre file (default: shipped)")
-    p.add_argument("--params", metavar="FILE", help="parameter file (default: shipped)")
-    p.add_argument("--constraints", metavar="FILE", help="constraints file (default: shipped)")
+    add_link_arguments(p, "the reference to fly (default relocate_2m)")
     p.add_argument(
         "--w-energy",
         type=finite_float,
@@ -65,13 +61,6 @@ def add_arguments(p) -> None:
         metavar="S",
         help="odometry older than S s is stale: a fault (default 0.05)",
     )
-    p.add_argument(
-        "--domain", type=int, metavar="ID", help="DDS domain id (default: $ROS_DOMAIN_ID, else 0)"
-    )
-    p.add_argument("--priority", type=int, default=0, metavar="P",
-                   help="run under SCHED_FIFO at priority P (1-99; needs root or CAP_SYS_NICE; "
-                        "default 0: the normal scheduler)")  # fmt: skip
-    p.add_argument("--record", metavar="BAG", help="write what passed on the link as a ROS 2 bag")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 

@@ -16,23 +16,13 @@ DDS runs on the loopback interface only.
 
 from __future__ import annotations
 
-from ._common import positive_float, print_json
+from ._common import add_link_arguments, positive_float, print_json
 
 HELP = "serve the simulator as a PX4-like vehicle on the DDS link (ROS 2 / px4_msgs topics)"
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--link", choices=["dds"], default="dds",
-                   help="the transport (dds: Cyclone DDS with the ROS 2 names)")  # fmt: skip
-    p.add_argument(
-        "--manoeuvre",
-        default="relocate_2m",
-        metavar="NAME",
-        help="initial state and wind of this manoeuvre (default relocate_2m)",
-    )
-    p.add_argument("--manoeuvres", metavar="FILE", help="manoeuvre file (default: shipped)")
-    p.add_argument("--params", metavar="FILE", help="parameter file (default: shipped)")
-    p.add_argument("--constraints", metavar="FILE", help="constraints file (default: shipped)")
+    add_link_arguments(p, "initial state and wind of this manoeuvre (default relocate_2m)")
     p.add_argument("--battery-rate-hz", type=positive_float, default=10.0, metavar="HZ",
                    help="battery_status rate [Hz] (default 10, PX4 on the vehicle)")  # fmt: skip
     p.add_argument(
@@ -58,19 +48,12 @@ def add_arguments(p) -> None:
         help="offboard loss timeout [s], PX4's COM_OF_LOSS_T (default 1.0)",
     )
     p.add_argument(
-        "--domain", type=int, metavar="ID", help="DDS domain id (default: $ROS_DOMAIN_ID, else 0)"
-    )
-    p.add_argument(
         "--seed",
         type=int,
         default=0,
         metavar="N",
         help="seed of the wind and the sensor noise (default 0)",
     )
-    p.add_argument("--priority", type=int, default=0, metavar="P",
-                   help="run under SCHED_FIFO at priority P (1-99; needs root or CAP_SYS_NICE; "
-                        "default 0: the normal scheduler)")  # fmt: skip
-    p.add_argument("--record", metavar="BAG", help="write what passed on the link as a ROS 2 bag")
     p.add_argument(
         "--log",
         metavar="CSV",
