@@ -11,8 +11,8 @@ import pytest
 
 from energympc.bench import instructions as I
 
-# 0.2 s: 10 control periods, every fault of the faulted schedule once (k = 3, 5, 7, 9); cold
-# starts capped at 4 SQP iterations (callgrind runs ~50x slower than the CPU)
+# 0.2 s: 10 control periods, every fault of the faulted schedule once (k = 3, 5, 7); the
+# pre-flight cold start capped at 4 SQP iterations (callgrind runs ~50x slower than the CPU)
 DURATION_S, COLD_ITERATIONS = 0.2, 4
 
 
@@ -47,10 +47,8 @@ def test_one_positive_count_per_period(runs):
     for run in (runs["nominal"], runs["faulted"]):
         assert [p["period"] for p in run["periods"]] == list(range(10))
         assert all(c > 0 for c in _counts(run))
-    # the first period of the benchmark flight is its cold start: more work than any warm one
-    nominal = runs["nominal"]["periods"]
-    assert nominal[0]["cold_start"] == 1
-    assert nominal[0]["instructions"] > max(p["instructions"] for p in nominal[1:])
+    # the benchmark flight starts from the pre-flight solve: no period of it is a cold start
+    assert not any(p["cold_start"] for p in runs["nominal"]["periods"])
 
 
 def test_the_count_is_deterministic(runs):
@@ -84,22 +82,23 @@ def test_the_faulted_flight_runs_the_worst_paths(runs):
     assert by_k[3]["fly"] == 0
     assert by_k[5]["fault"] == 2  # the QP capped at one iteration
     assert by_k[5]["qp_iterations"] <= 1
-    assert by_k[7]["fault"] == 3 and by_k[7]["cold_start"] == 1  # a re-arm's cold start
-    # the cold start forced to its SQP cap (or to a failed line search)
-    assert by_k[9]["fault"] == 4 and by_k[9]["cold_start"] == 1
-    assert by_k[9]["status"] in (1, 7) and by_k[9]["iterations"] <= COLD_ITERATIONS
+    # the plan discarded in flight: a real-time cold start, one Gauss-Newton step (EMS_WARMING,
+    # not flown), then warm steps from its iterate until it settles
+    assert by_k[7]["fault"] == 3 and by_k[7]["cold_start"] == 1
+    assert (by_k[7]["status"], by_k[7]["iterations"], by_k[7]["fly"]) == (8, 1, 0)
+    assert by_k[8]["cold_start"] == 0 and by_k[8]["iterations"] == 1
     nominal, faulted = I.flight_summary(runs["nominal"]), I.flight_summary(runs["faulted"])
     assert faulted["max"] >= nominal["max"]
     assert faulted["cold_starts"] > nominal["cold_starts"]
 
 
 def test_the_headers_worst_case_bounds_every_period(runs):
-    """energympc_nmpc.h's worst case, priced at the measured unit costs, is above every
-    measured period (the faulted flight's forced cold start included)."""
+    """energympc_nmpc.h's worst case in flight, priced at the measured unit costs, is above
+    every measured period (the faulted flight's real-time cold starts included)."""
     units = I.unit_costs([runs["nominal"], runs["faulted"]])
     assert min(units.values()) > 0
     ekf = max(p["ekf_samples"] for r in runs.values() for p in r["periods"])
-    bound = I.header_worst_case(units, COLD_ITERATIONS, 100, ekf)
+    bound = I.header_worst_case(units, 100, ekf)
     assert max(_counts(runs["faulted"]) + _counts(runs["nominal"])) <= bound
 
 

@@ -9,6 +9,7 @@ import pytest
 
 from energympc.bench.case import benchmark_case
 from energympc.control.nmpc import NMPCConfig, NMPCController
+from energympc.errors import InputError
 from energympc.simulation import simulate
 from energympc.simulation.compiled import simulate_compiled
 from energympc.vehicle import model as M
@@ -164,6 +165,49 @@ def test_a_plan_older_than_its_age_limit_is_not_the_fallback(case):
     u, info = ctrl.step(0.1, bad, ref)  # 0.1 s > 0.05 s: never flown, the initial input
     assert info["ok"] is False and S.info.plan_valid == 0 and info["plan_age_s"] > 0.05
     assert np.allclose(u, ctrl._hover_u())
+
+
+def test_a_cold_start_in_flight_is_one_step_a_period_and_flies_once_settled(case):
+    """The plan lost in flight (older than its age limit): real-time cold starts, each step the
+    work of a warm one (one linearisation, one QP), not flown until a step moves the plan's
+    positions by at most cold_settle_m; the first step after a reset stays the whole SQP, and
+    cold_start "converged" keeps the whole SQP in flight too."""
+    x0, ref, cfg, _ = case
+    ctrl = _ctrl(case, max_plan_age_s=0.1)
+    _, info = ctrl.step(0.0, x0, ref)  # before the flight: the whole cold-start SQP
+    assert info["ok"] and info["cold_start"] and info["iterations"] > 1
+    u, info = ctrl.step(0.2, x0, ref)  # the plan is 0.2 s old: lost
+    assert info["cold_start"] and info["iterations"] == 1
+    assert info["solver_status"] == "warming" and info["ok"] is False
+    assert np.allclose(u, ctrl._hover_u())  # its iterate is not a plan to fly
+    t, statuses = 0.2, []
+    while info["solver_status"] == "warming" and t < 1.0:
+        x = ctrl.ocp.unpack(ctrl.solver.plan.copy())[0][1]  # the vehicle follows the iterate
+        t += cfg.h  # one node later
+        u, info = ctrl.step(t, x, ref)
+        assert not info["cold_start"] and info["iterations"] == 1
+        statuses.append(info["solver_status"])
+    assert statuses[-1] == "ok" and info["ok"] and len(statuses) < 10
+    assert "predicted_x" in info
+    # a step that moves the plan by more than the tolerance keeps it warming
+    strict = _ctrl(case, max_plan_age_s=0.1, cold_settle_m=1e-12)
+    strict.step(0.0, x0, ref)
+    out = [strict.step(0.2 + 0.02 * k, x0, ref)[1]["solver_status"] for k in range(4)]
+    assert out == ["warming"] * 4
+    ctrl.reset(x0)
+    _, info = ctrl.step(0.0, x0, ref)  # after a reset: the whole SQP again
+    assert info["ok"] and info["iterations"] > 1
+    whole = _ctrl(case, max_plan_age_s=0.1, cold_start="converged")
+    whole.step(0.0, x0, ref)
+    _, info = whole.step(0.2, x0, ref)
+    assert info["cold_start"] and info["iterations"] > 1 and info["ok"]
+
+
+def test_the_cold_start_options_are_checked():
+    with pytest.raises(InputError, match="cold_start"):
+        NMPCConfig(cold_start="fast").validate()
+    with pytest.raises(InputError, match="cold_settle_m"):
+        NMPCConfig(cold_settle_m=0.0).validate()
 
 
 def test_status_infeasible_and_bad_input(case):

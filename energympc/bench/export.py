@@ -61,6 +61,9 @@ extern const double ems_case_u_start[EMS_NU]; /* input before the first command:
 #define EMS_DEFAULT_SQP_TOL 1e-6
 #define EMS_DEFAULT_QP_MAX_ITER 100
 #define EMS_DEFAULT_QP_TOL 1e-9
+#define EMS_DEFAULT_MAX_PLAN_AGE_S {cfg.plan_age_limit_s!r}
+#define EMS_DEFAULT_REALTIME_COLD {int(cfg.cold_start == "realtime")}
+#define EMS_DEFAULT_COLD_SETTLE_M {cfg.cold_settle_m!r}
 #define EMS_CASE_PLANT_DT {1.0 / plant_hz!r}
 #define EMS_CASE_RATIO {ratio}
 #define EMS_CASE_STEPS {n_steps}

@@ -8,8 +8,9 @@ period's on-board work in one function: the battery EKF on the power module's sa
 arrived, the estimate into the measured state, the NMPC step. Valgrind's callgrind counts the
 instructions executed inside that function only (``--toggle-collect``), one dump per period
 (``--dump-after``): the plant, the power module and the fault injection are not counted. Two
-flights: the benchmark flight, and a faulted one (NaN state estimates, QPs capped to fail,
-re-arms' cold starts, a cold start forced to its SQP cap, a stalled power module's burst of
+flights, both from the pre-flight solve (the whole cold-start SQP, before the first period and not
+counted): the benchmark flight, and a faulted one (NaN state estimates, QPs capped to fail,
+plans discarded in flight and their real-time cold starts, a stalled power module's burst of
 samples, NaN voltages; the schedule is in the C file's head). The headline keys are the larger
 of the two flights' figures.
 
@@ -36,7 +37,6 @@ FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")  # the e
 FLIGHTS = {"nominal": 0, "faulted": 1}
 PERIOD_FN = "ems_bench_period"
 UNITS = ("emsqp_linearize", "emsqp_solve", "ems_ekf_update")  # priced for the header's bound
-LINE_SEARCH_LINEARISATIONS = 17  # energympc_nmpc.h: each SQP iteration at most 17 (16 halvings)
 # the driver's integer columns (its CSV on stdout; t_s is the other one)
 INT_COLUMNS = ("period", "fault", "status", "cold_start", "iterations", "qp_iterations",
                "ekf_samples", "factorizations", "fly")  # fmt: skip
@@ -212,16 +212,12 @@ def unit_costs(runs) -> dict:
     return {"linearisation": lin, "qp_iteration": qp_it, "ekf_update": ekf}
 
 
-def header_worst_case(units: dict, cold_iterations: int, qp_max_iter: int, ekf_updates: int):
-    """energympc_nmpc.h's worst case per period priced at ``units``: a cold start's first
-    linearisation, then per SQP iteration a QP at its cap and 17 linearisations; plus the
-    period's EKF updates (an estimate: the QP's cost per iteration is its largest measured)."""
-    n = cold_iterations
-    return (
-        (1 + n * LINE_SEARCH_LINEARISATIONS) * units["linearisation"]
-        + n * qp_max_iter * units["qp_iteration"]
-        + ekf_updates * units["ekf_update"]
-    )
+def header_worst_case(units: dict, qp_max_iter: int, ekf_updates: int) -> float:
+    """energympc_nmpc.h's worst case per period in flight (real-time cold starts) priced at
+    ``units``: one linearisation, a QP at its iteration cap, the period's EKF updates (an
+    estimate: the QP's cost per iteration is its largest measured)."""
+    return (units["linearisation"] + qp_max_iter * units["qp_iteration"]
+            + ekf_updates * units["ekf_update"])  # fmt: skip
 
 
 def instructions_section(quick: bool = False, duration: float | None = None) -> dict:
@@ -242,8 +238,8 @@ def instructions_section(quick: bool = False, duration: float | None = None) -> 
     units = unit_costs(runs.values())
     out = {key: max(f[key.rsplit("_", 1)[1]] for f in flights.values()) for key in KEYS}
     ekf_max = max(f["ekf_samples_max"] for f in flights.values())
-    # the export's defaults (energympc/bench/export.py: EMS_DEFAULT_*): 50 SQP, 100 QP iterations
-    worst = header_worst_case(units, 50, 100, ekf_max)
+    # the export's defaults (energympc/bench/export.py: EMS_DEFAULT_*): 100 QP iterations
+    worst = header_worst_case(units, 100, ekf_max)
     out["controller_instructions"] = {
         "tool": f"{version} callgrind, instructions executed (Ir) inside {PERIOD_FN}",
         "build": " ".join(FLAGS) + " (the export's Makefile), x86-64",

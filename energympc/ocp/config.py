@@ -24,6 +24,7 @@ TRANSCRIPTIONS = ("multiple_shooting", "radau")
 NO_LIMIT = 1e8
 BIG = NO_LIMIT  # (the transcriptions' name for it)
 SCALE_KEYS = ("track_scale", "energy_scale")
+COLD_STARTS = ("realtime", "converged")
 
 # Sizes that allocate and the horizon, checked when a config is made. The linearisation, the QP
 # and the plan grow with the nodes (one RTI step: 1 ms at 25 nodes, 7 ms at 100, 130 ms at 400
@@ -89,6 +90,12 @@ class NMPCConfig:
     # a plan older than this [s] is never flown: the embedded RTI cold-starts (energympc_nmpc.h);
     # None: the horizon (a plan whose last node is past)
     max_plan_age_s: float | None = None
+    # a cold start in flight (no plan, or one too old; energympc_nmpc.h ems_set_realtime_cold):
+    # "realtime" is one Gauss-Newton step a period, the work of a warm step, flown once a step
+    # moves the plan's positions by at most cold_settle_m [m]; "converged" runs the whole
+    # cold-start SQP in the period. The first plan comes from the pre-flight solve either way.
+    cold_start: str = "realtime"
+    cold_settle_m: float = 0.05
     hess_reg: float = 1e-8  # Levenberg term added to the QP Hessian (keeps the Riccati PD)
     extra: dict = field(default_factory=dict)
 
@@ -222,6 +229,9 @@ class NMPCConfig:
             bad("v_min_cell_v", "a cell voltage < 5 V (or -inf)")
         num("i_max_a", 0.0, form="a positive current [A] (or inf)", lo_open=True, inf=True)
         num("z_max_m")
+        if self.cold_start not in COLD_STARTS:
+            bad("cold_start", f"one of {COLD_STARTS}")
+        num("cold_settle_m", 0.0, form="a positive distance [m]", lo_open=True)
 
     @property
     def scales_pending(self) -> tuple[str, ...]:

@@ -2,7 +2,8 @@
  * deterministic count of it (energympc.bench.instructions; issue 20, Build 2). Not part of the
  * export: it is built beside the exported project's files, with the export's flags.
  *
- * Flies the benchmark case of energympc_defaults.h: the plant ems_plant at 1 / EMS_CASE_PLANT_DT,
+ * Flies the benchmark case of energympc_defaults.h from the pre-flight solve (the whole
+ * cold-start SQP before the first period, not counted): the plant ems_plant at 1 / EMS_CASE_PLANT_DT,
  * a command every EMS_CASE_RATIO plant steps, applied EMS_CASE_DELAY_S after it was computed
  * (a plant step is split at that instant), the quaternion renormalised; the power module samples
  * the pack's voltage and current at rate_hz (Gaussian noise, then quantised), each sample arrives
@@ -20,9 +21,8 @@
  * Faulted flight (flight 1; k counts the periods from 0), so that the worst-case paths run:
  *   k % 10 == 3   the state estimate is NaN (estimator dropout): EMS_NONFINITE, the fallback
  *   k % 10 == 5   the QP capped at one active-set iteration: the QP fails (EMS_QP_MAX_ITER)
- *   k % 10 == 7   ems_reset before the step (a re-arm after a fallback): a cold start mid-flight
- *   k % 50 == 9   ems_reset and an SQP tolerance no step meets: the cold start runs to its
- *                 iteration cap or to a failed line search (16 halvings), the header's worst path
+ *   k % 10 == 7   ems_discard_plan before the step (a plan lost in flight): a real-time cold
+ *                 start, one Gauss-Newton step a period until its plan settles (EMS_WARMING)
  *   the power module's samples held back while k % 25 is in 10..23 and delivered at once at
  *   k % 25 == 24 (a bus stall: a burst of EKF updates in one period), and every 7th sample's
  *   voltage NaN (the EKF rejects it).
@@ -68,8 +68,8 @@ typedef struct { /* the sensor model (energympc.simulation.sensors.PowerModule) 
 void ems_bench_period(bench_controller *c, double t, const double *x_plant, const sample *s,
                       int n, double *u);
 
-void ems_bench_period(bench_controller *c, double t, const double *x_plant, const sample *s,
-                      int n, double *u) {
+static void controller_step(bench_controller *c, double t, const double *x_plant,
+                            const sample *s, int n, double *u) {
   double x[EMS_NX];
   ems_ekf_estimate est;
   int j;
@@ -80,6 +80,11 @@ void ems_bench_period(bench_controller *c, double t, const double *x_plant, cons
   for (j = 0; EMS_IRC + j < EMS_NX && j < EMS_EKF_NRC; ++j) x[EMS_IRC + j] = est.x[1 + j];
   ems_step_measured(c->m, t, x, NULL);
   ems_get_u0(c->m, u);
+}
+
+void ems_bench_period(bench_controller *c, double t, const double *x_plant, const sample *s,
+                      int n, double *u) {
+  controller_step(c, t, x_plant, s, n, u);
 }
 
 /* called through a volatile pointer: never inlined nor cloned, so callgrind sees every call */
@@ -143,6 +148,8 @@ static int setup(bench_controller *c) {
   bad |= ems_set_limits(c->m, EMS_DEFAULT_Z_MAX, EMS_DEFAULT_ENERGY_EPS, EMS_DEFAULT_SOC_RESERVE);
   bad |= ems_set_initial_input(c->m, ems_default_u_hover);
   bad |= ems_set_options(c->m, cold_iterations, EMS_DEFAULT_SQP_TOL);
+  bad |= ems_set_max_plan_age(c->m, EMS_DEFAULT_MAX_PLAN_AGE_S);
+  bad |= ems_set_realtime_cold(c->m, EMS_DEFAULT_REALTIME_COLD, EMS_DEFAULT_COLD_SETTLE_M);
   bad |= ems_set_qp_options(c->m, EMS_DEFAULT_QP_MAX_ITER, EMS_DEFAULT_QP_TOL,
                             ems_default_params[EMS_P_REG] > 1e-12 ? ems_default_params[EMS_P_REG]
                                                                   : 1e-12);
@@ -155,11 +162,6 @@ static int setup(bench_controller *c) {
 static int inject(ems_nmpc *m, int k, double *x_meas) {
   double reg = ems_default_params[EMS_P_REG] > 1e-12 ? ems_default_params[EMS_P_REG] : 1e-12;
   int i;
-  if (k % 50 == 9) {
-    ems_reset(m);
-    ems_set_options(m, cold_iterations, 1e-300);
-    return 4;
-  }
   switch (k % 10) {
   case 3:
     for (i = 0; i < NX; ++i) x_meas[i] = NAN;
@@ -168,7 +170,7 @@ static int inject(ems_nmpc *m, int k, double *x_meas) {
     ems_set_qp_options(m, 1, EMS_DEFAULT_QP_TOL, reg);
     return 2;
   case 7:
-    ems_reset(m);
+    ems_discard_plan(m);
     return 3;
   default:
     return 0;
@@ -178,7 +180,6 @@ static int inject(ems_nmpc *m, int k, double *x_meas) {
 static void restore(ems_nmpc *m, int fault) {
   double reg = ems_default_params[EMS_P_REG] > 1e-12 ? ems_default_params[EMS_P_REG] : 1e-12;
   if (fault == 2) ems_set_qp_options(m, EMS_DEFAULT_QP_MAX_ITER, EMS_DEFAULT_QP_TOL, reg);
-  if (fault == 4) ems_set_options(m, cold_iterations, EMS_DEFAULT_SQP_TOL);
 }
 
 int main(void) {
@@ -217,6 +218,11 @@ int main(void) {
       r = measure(&pm, t, v_rest, 0.0);
       ems_ekf_update(&c.ekf, r.t_s, r.voltage_v, r.current_a, &est);
     }
+  }
+  { /* the pre-flight solve (not counted): the first step after ems_create is the whole
+     * cold-start SQP; the periods start warm from its plan */
+    double u_pre[NU];
+    controller_step(&c, 0.0, x, NULL, 0, u_pre);
   }
   plant_step(repeat, x, u_applied, 0.0, xn, &cur, &volt);
   s[n_samples++] = measure(&pm, 0.0, volt, cur);

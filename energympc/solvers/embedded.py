@@ -315,6 +315,7 @@ def load_library(ocp: MultipleShootingOCP) -> ctypes.CDLL:
             "ems_closed_loop": ([vp, vp, vp], i),
             "ems_set_battery_limits": ([vp, d, d, d, d], i),
             "ems_set_max_plan_age": ([vp, d], i), "ems_set_clock": ([vp, vp], None),
+            "ems_set_realtime_cold": ([vp, i, d], i),
         }  # fmt: skip
         for name, (args, res) in sig.items():
             f = getattr(lib, name)
@@ -380,6 +381,8 @@ class RTISolver:
                                            max(cfg.hess_reg, 1e-12)), "qp options")  # fmt: skip
         self.set_battery_limits(cfg)
         self._check(lib.ems_set_max_plan_age(m, cfg.plan_age_limit_s), "ems_set_max_plan_age")
+        realtime = int(cfg.cold_start == "realtime")
+        self._check(lib.ems_set_realtime_cold(m, realtime, cfg.cold_settle_m), "realtime cold")
 
     def set_battery_limits(self, cfg: NMPCConfig) -> None:
         """The QP's cell-voltage and current rows alone (what a per-step margin changes)."""

@@ -37,7 +37,8 @@
  * merit function, at most cold_iterations iterations (ems_set_options); EMS_MAX_ITER if it
  * stops there, and the last iterate (finite) is then stored as the plan, its first input
  * returned and info.fly = 1 when every QP of it converged; the same after a failed line search
- * (EMS_LINE_SEARCH: the last accepted iterate). A failed QP is never flown.
+ * (EMS_LINE_SEARCH: the last accepted iterate). A failed QP is never flown. In flight, with
+ * ems_set_realtime_cold, a cold start is one Gauss-Newton step a period instead (see there).
  *
  * On any other status than EMS_OK (and EMS_MAX_ITER or EMS_LINE_SEARCH of a cold start) the
  * plan is not updated: ems_get_u0 returns the previous plan's input for the current time (the
@@ -54,12 +55,14 @@
 extern "C" {
 #endif
 
-/* Work per control period (fixed worst case): the cold start runs at most cold_iterations SQP
- * iterations, each at most 17 linearisations (16 line-search halvings); every QP at most
- * max_iter input active-set iterations (ems_set_qp_options), each one Riccati factorisation
- * O(N (NX+NU)^3) and at most 4 EMS_NA_MAX dual iterations (each a vector pass O(N NX^2) and a
- * Cholesky of at most EMS_NA_MAX rows). A warm step is one linearisation and one QP. No
- * allocation after ems_init / ems_create; no system call (time through ems_set_clock). */
+/* Work per control period (fixed worst case): with ems_set_realtime_cold(m, 1, .) every step
+ * in flight, warm or cold, is one linearisation and one QP; the first step after ems_create /
+ * ems_reset (before the flight), and any cold start without it, runs at most cold_iterations
+ * SQP iterations, each at most 17 linearisations (16 line-search halvings). Every QP at most max_iter input active-set
+ * iterations (ems_set_qp_options), each one Riccati factorisation O(N (NX+NU)^3) and at most
+ * 4 EMS_NA_MAX dual iterations (each a vector pass O(N NX^2) and a Cholesky of at most
+ * EMS_NA_MAX rows). No allocation after ems_init / ems_create; no system call (time through
+ * ems_set_clock). */
 
 /* status codes (every function that can fail returns one) */
 #define EMS_OK 0            /* converged QP, finite plan */
@@ -70,6 +73,7 @@ extern "C" {
 #define EMS_BAD_INPUT 5     /* a setter got a bad argument (nothing changed) */
 #define EMS_QP_MAX_ITER 6   /* the QP's active set did not settle within its caps */
 #define EMS_LINE_SEARCH 7   /* the cold-start SQP found no step that does not increase the merit */
+#define EMS_WARMING 8       /* a real-time cold start whose plan has not settled yet: not flown */
 
 typedef struct ems_nmpc ems_nmpc;
 
@@ -109,6 +113,8 @@ ems_nmpc *ems_init(void *buffer, size_t size); /* NULL if too small or misaligne
 ems_nmpc *ems_create(void);                    /* ems_init on one calloc'ed block */
 void ems_free(ems_nmpc *m);                    /* only for ems_create */
 void ems_reset(ems_nmpc *m);                   /* forget the plan: the next step is cold */
+void ems_discard_plan(ems_nmpc *m); /* in flight: forget the plan, the next step is a cold start
+                                       (a real-time one with ems_set_realtime_cold) */
 
 /* setters (EMS_OK or EMS_BAD_INPUT); changing P after ems_prepare undoes the preparation
  * (ems_feedback then returns EMS_BAD_INPUT: prepare again) */
@@ -125,6 +131,13 @@ int ems_set_limits(ems_nmpc *m, double z_max, double energy_eps, double soc_rese
 int ems_set_initial_input(ems_nmpc *m, const double *u);
 /* cold-start SQP: at most cold_iterations, stop when max |dw| < tol */
 int ems_set_options(ems_nmpc *m, int cold_iterations, double tol);
+/* real-time cold start (on = 1; default 0): a cold start in flight (the plan lost: too old,
+ * after a plan was stored since ems_reset) is one full Gauss-Newton step from the cold guess,
+ * the work of a warm step, instead of the cold-start SQP. Its iterates are stored and shifted
+ * like plans but not flown (EMS_WARMING, info.fly = 0, u0 = the initial input) until a step
+ * moves the positions of nodes 1..N by at most settle_m [m] (> 0). The first step after
+ * ems_create / ems_reset (before the flight) stays the whole cold-start SQP. */
+int ems_set_realtime_cold(ems_nmpc *m, int on, double settle_m);
 /* QP: active-set iterations, tolerance, Levenberg term (> 0; ems_set_params sets it from REG) */
 int ems_set_qp_options(ems_nmpc *m, int max_iter, double tol, double reg);
 /* battery rows on the predicted states, nodes 0..N-1: loaded cell voltage >= v_min_cell [V]

@@ -35,6 +35,8 @@ int main(int argc, char **argv) {
   bad |= ems_set_limits(m, EMS_DEFAULT_Z_MAX, EMS_DEFAULT_ENERGY_EPS, EMS_DEFAULT_SOC_RESERVE);
   bad |= ems_set_initial_input(m, ems_default_u_hover);
   bad |= ems_set_options(m, EMS_DEFAULT_COLD_ITERATIONS, EMS_DEFAULT_SQP_TOL);
+  bad |= ems_set_max_plan_age(m, EMS_DEFAULT_MAX_PLAN_AGE_S);
+  bad |= ems_set_realtime_cold(m, EMS_DEFAULT_REALTIME_COLD, EMS_DEFAULT_COLD_SETTLE_M);
   bad |= ems_set_qp_options(m, EMS_DEFAULT_QP_MAX_ITER, EMS_DEFAULT_QP_TOL,
                             ems_default_params[EMS_P_REG] > 1e-12 ? ems_default_params[EMS_P_REG]
                                                                   : 1e-12);

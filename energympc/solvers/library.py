@@ -33,7 +33,7 @@ HEADERS = ("energympc_nmpc.h", "energympc_riccati.h", "energympc_qp.h", "energym
 SOURCES = ("riccati.c", "qp.c", "rti.c", "ems_platform.c", "closed_loop.c")
 # the EMS_* codes of energympc_nmpc.h
 STATUS = {0: "ok", 1: "max_iter", 2: "infeasible", 3: "nonfinite", 4: "factorization",
-          5: "bad_input", 6: "qp_max_iter", 7: "line_search"}  # fmt: skip
+          5: "bad_input", 6: "qp_max_iter", 7: "line_search", 8: "warming"}  # fmt: skip
 # the library's own flags: no FMA contraction, so that it computes what a strict -std=c99 build
 # (the export, any target) computes, to the last bit where libm agrees
 LIBRARY_FLAGS = (*codegen.DEFAULT_FLAGS, "-ffp-contract=off")

@@ -28,9 +28,13 @@ struct ems_nmpc {
   double qpinfo[EMS_QP_NINFO];
   int act[NN * NU], act_plan[NN * NU];
   double lam[EMS_NG], lam_plan[EMS_NG];
-  double t_now, t_plan, sqp_tol, max_plan_age;
+  double t_now, t_plan, sqp_tol, max_plan_age, settle_m;
   double (*clock_ms)(void); /* the time hook (ems_set_clock); NULL: no timings */
   int have_plan, cold, prepared, prep_status, cold_iterations;
+  int realtime_cold; /* a cold start is one Gauss-Newton step a period (ems_set_realtime_cold) */
+  int warming;       /* the stored plan comes from a real-time cold start and has not settled */
+  int flown;         /* a plan was stored since ems_reset: a cold start now is one in flight */
+  int rt_cold;       /* this step is a real-time cold start */
   ems_info info;
   /* work of the generated ems_cost_terms */
   const double *ct_arg[EMS_CT_SZ_ARG + 1];
@@ -89,10 +93,17 @@ void ems_free(ems_nmpc *m) {
 
 void ems_reset(ems_nmpc *m) {
   m->have_plan = 0;
+  m->warming = m->flown = 0;
   m->prepared = 0;
   memset(m->act_plan, 0, sizeof(m->act_plan));
   memset(m->lam_plan, 0, sizeof(m->lam_plan));
   m->info.plan_valid = 0;
+}
+
+void ems_discard_plan(ems_nmpc *m) {
+  int flown = m->flown;
+  ems_reset(m);
+  m->flown = flown; /* in flight: the next cold start is a real-time one when enabled */
 }
 
 /* ---- setters ------------------------------------------------------------------------------ */
@@ -197,6 +208,13 @@ int ems_set_options(ems_nmpc *m, int cold_iterations, double tol) {
   return EMS_OK;
 }
 
+int ems_set_realtime_cold(ems_nmpc *m, int on, double settle_m) {
+  if ((on != 0 && on != 1) || !(settle_m > 0)) return EMS_BAD_INPUT;
+  m->realtime_cold = on, m->settle_m = settle_m;
+  if (!on) m->warming = 0;
+  return EMS_OK;
+}
+
 int ems_set_qp_options(ems_nmpc *m, int max_iter, double tol, double reg) {
   if (max_iter < 1 || !(tol > 0) || isnan(reg)) return EMS_BAD_INPUT;
   m->opt[EMS_QO_MAX_ITER] = max_iter, m->opt[EMS_QO_TOL] = tol, m->opt[EMS_QO_REG] = reg;
@@ -258,7 +276,7 @@ static void cold_guess(ems_nmpc *m) {
  * input if there is no plan or it is not finite), clipped */
 static void fallback_u0(ems_nmpc *m) {
   const double *u = m->u_init;
-  if (m->have_plan && m->t_now - m->t_plan <= m->max_plan_age) {
+  if (m->have_plan && !m->warming && m->t_now - m->t_plan <= m->max_plan_age) {
     double r = (m->t_now - m->t_plan) / m->P[EMS_P_H];
     r = r > 0 ? r : 0;
     r = r < NN - 1 ? r : NN - 1;
@@ -274,6 +292,7 @@ int ems_prepare(ems_nmpc *m, double t) {
   m->t_now = t;
   if (m->have_plan && !(t - m->t_plan <= m->max_plan_age)) m->have_plan = 0; /* too old */
   m->cold = !m->have_plan;
+  m->rt_cold = m->cold && m->realtime_cold && m->flown;
   if (m->cold) {
     cold_guess(m);
   } else {
@@ -368,6 +387,19 @@ static int cold_sqp(ems_nmpc *m, double *prep_ms) {
   return status;
 }
 
+/* Largest position change [m] the step made to the plan's nodes 1..N: the new plan against the
+ * previous one shifted to the same times (node 0 moves to the measured state: that is the
+ * prediction's error, not the plan's) */
+static double position_step(const ems_nmpc *m) {
+  double s = 0;
+  for (int k = 1; k <= NN; ++k)
+    for (int i = EMS_IP; i < EMS_IP + 3; ++i) {
+      double d = fabs(m->dw[k * NZ + i]);
+      s = d > s ? d : s;
+    }
+  return s;
+}
+
 /* The fly/do-not-fly policy (the one place it is written): a converged step, or a cold start
  * that stopped at its SQP iteration cap or at a failed line search with every QP converged:
  * its iterate is the last one the line search accepted (the best the SQP has; near the optimum
@@ -388,7 +420,7 @@ int ems_feedback(ems_nmpc *m) {
   m->info.v_cell_plan = NAN;
   if (!all_finite(m->x, NX)) {
     status = EMS_NONFINITE;
-  } else if (m->cold) {
+  } else if (m->cold && !m->rt_cold) {
     status = cold_sqp(m, &extra_prep);
   } else if (m->prep_status != EMS_OK) {
     status = m->prep_status;
@@ -403,14 +435,22 @@ int ems_feedback(ems_nmpc *m) {
       m->info.step = max_abs(m->dw, NWV);
     }
   }
-  int fly = flyable(m, status);
-  if (fly && !all_finite(m->w, NWV)) status = EMS_NONFINITE, fly = 0;
-  if (fly) {
+  if (status == EMS_OK && (m->rt_cold || m->warming)) {
+    /* a real-time cold start: its iterates are kept (shifted like plans) but flown only once
+     * a step from the previous one moves the plan's positions by at most settle_m */
+    m->warming = m->cold || position_step(m) > m->settle_m;
+    if (m->warming) status = EMS_WARMING;
+  }
+  int fly = flyable(m, status), keep = fly || status == EMS_WARMING;
+  if (keep && !all_finite(m->w, NWV)) status = EMS_NONFINITE, fly = keep = m->warming = 0;
+  if (keep) {
     memcpy(m->plan, m->w, sizeof(m->plan));
     memcpy(m->act_plan, m->act, sizeof(m->act));
     memcpy(m->lam_plan, m->lam, sizeof(m->lam));
     m->t_plan = m->t_now;
-    m->have_plan = 1;
+    m->have_plan = m->flown = 1;
+  }
+  if (fly) {
     for (int i = 0; i < NU; ++i) m->u0[i] = clip(m->plan[NX + i], m->ulo[i], m->uhi[i]);
   } else {
     fallback_u0(m);
