@@ -17,6 +17,7 @@ to three factorisations per RTI step because the active set carries over from th
 from __future__ import annotations
 
 import ctypes
+import math
 import time
 from pathlib import Path
 
@@ -30,6 +31,13 @@ STATUS = _library.STATUS  # the C status codes of energympc_nmpc.h, by name
 # sizes and indices of energympc_qp.h (EMS_QP_NOPT, EMS_QP_NINFO, EMS_QI_*)
 QP_NOPT, QP_NINFO = 11, 13
 QI_ITER, QI_LAM_E, QI_LAM_DYN, QI_SLACK_V, QI_SLACK_I = 0, 2, 4, 7, 8
+# rti.c's stalled(): a full step below STALL_STEPS tol that changes the merit by at most
+# STALL_MERIT relative has converged at the rounding level (the same numbers as the C's)
+STALL_STEPS, STALL_MERIT = 100.0, 1e-9
+
+
+def _stalled(step: float, tol: float, phi0: float, phi1: float) -> bool:
+    return step <= STALL_STEPS * tol and abs(phi1 - phi0) <= STALL_MERIT * max(abs(phi0), 1.0)
 
 
 def n_candidates(ocp: MultipleShootingOCP) -> int:
@@ -236,20 +244,23 @@ class EmbeddedSolver:
             w0, dw = L.w.copy(), L.dw.copy()
             phi0 = self._merit(cfg, w0, sigma)
             t0 = time.perf_counter()
-            alpha, accepted = 1.0, False
-            for _ in range(16):
+            alpha, accepted, phi1 = 1.0, False, math.nan
+            for ls in range(16):
                 np.copyto(L.w, w0 + alpha * dw)
                 bad = L.prepare() != 0
+                phi = math.nan if bad else self._merit(cfg, L.w, sigma)
+                phi1 = phi if ls == 0 else phi1
                 # non-increase of the merit (a relative Armijo margin stalls near the optimum,
                 # where the decrease per step is at the rounding level)
-                if not bad and self._merit(cfg, L.w, sigma) <= phi0 + 1e-13 * abs(phi0):
+                if not bad and phi <= phi0 + 1e-13 * abs(phi0):
                     accepted = True
                     break
                 alpha *= 0.5
-            if not accepted:  # as rti.c: back to the last accepted iterate, and say so
+            if not accepted:  # as rti.c: back to the last accepted iterate
                 np.copyto(L.w, w0)
                 bad = L.prepare() != 0
-                status = "line_search"
+                # converged at the rounding level (rti.c stalled), or a failed line search
+                status = "ok" if _stalled(step, tol, phi0, phi1) else "line_search"
                 break
             exact = use_exact and step < 3e-2
             if exact and not bad:

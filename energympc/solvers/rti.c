@@ -331,10 +331,23 @@ static void qp_info(ems_nmpc *m) {
   m->info.v_cell_plan = m->qpinfo[EMS_QI_VMIN_PLAN];
 }
 
+/* Near the optimum the merit stalls before the step meets tol (Gauss-Newton contracts linearly
+ * here; the steps bounce at 1e-6, and what is left to gain, 1e-10 of the merit, is below the
+ * second-order growth of the defects along the step and the rounding of 25 stages' sums): a
+ * full step below STALL_STEPS tol that changes the merit by at most STALL_MERIT relative (the
+ * QP's own tolerance) is convergence, not a failed line search */
+#define STALL_STEPS 100.0
+#define STALL_MERIT 1e-9
+static int stalled(double step, double tol, double phi0, double phi1) {
+  double scale = fabs(phi0) > 1.0 ? fabs(phi0) : 1.0;
+  return step <= STALL_STEPS * tol && fabs(phi1 - phi0) <= STALL_MERIT * scale;
+}
+
 /* Gauss-Newton SQP from the cold guess: backtracking on the L1 merit function (non-increase;
  * a relative Armijo margin stalls at the rounding level near the optimum), sigma grown to
  * 1.5 max |lambda|; stops when the full step is below tol (then takes it). A QP failure stops
- * it with the QP's status; 16 halvings without a non-increase stop it with EMS_LINE_SEARCH. */
+ * it with the QP's status; 16 halvings without a non-increase stop it with EMS_LINE_SEARCH, or
+ * EMS_OK when it stalled at the rounding level (stalled). */
 static int cold_sqp(ems_nmpc *m, double *prep_ms) {
   int status = EMS_MAX_ITER, bad = m->prep_status != EMS_OK, it;
   double sigma = 1.0;
@@ -364,22 +377,25 @@ static int cold_sqp(ems_nmpc *m, double *prep_ms) {
     if (1.5 * m->qpinfo[EMS_QI_LAM_DYN] > sigma) sigma = 1.5 * m->qpinfo[EMS_QI_LAM_DYN];
     double t0 = now_ms(m);
     memcpy(m->w0, m->w, sizeof(m->w0));
-    double phi0 = merit(m, sigma), alpha = 1.0;
+    double phi0 = merit(m, sigma), phi1 = NAN, alpha = 1.0;
     int accepted = 0;
     for (int ls = 0; ls < 16; ++ls) {
       for (int i = 0; i < NWV; ++i) m->w[i] = m->w0[i] + alpha * m->dw[i];
       bad = emsqp_linearize(m->qp, m->w, m->P, m->out) != EMS_OK;
-      if (!bad && merit(m, sigma) <= phi0 + 1e-13 * fabs(phi0)) {
+      double phi = bad ? NAN : merit(m, sigma);
+      if (ls == 0) phi1 = phi;
+      if (!bad && phi <= phi0 + 1e-13 * fabs(phi0)) {
         accepted = 1;
         break;
       }
       alpha *= 0.5;
     }
     *prep_ms += now_ms(m) - t0;
-    if (!accepted) { /* back to the last accepted iterate, and say so */
+    if (!accepted) { /* back to the last accepted iterate */
       memcpy(m->w, m->w0, sizeof(m->w0));
       bad = emsqp_linearize(m->qp, m->w, m->P, m->out) != EMS_OK;
-      status = EMS_LINE_SEARCH;
+      /* converged at the rounding level (EMS_OK), or a failed line search, said so */
+      status = stalled(step, m->sqp_tol, phi0, phi1) ? EMS_OK : EMS_LINE_SEARCH;
       break;
     }
   }
