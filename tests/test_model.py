@@ -181,3 +181,38 @@ def test_model_functions_have_the_documented_shapes():
     assert x.shape == (NX,)
     assert np.asarray(M.step(x, hover_trim(PV), PV, W0, 0.01)).shape == (NX, 1)
     assert float(M.current(x, hover_trim(PV), PV)) > 0
+
+
+def test_the_ocps_default_rk4_interval_is_close_to_a_fine_integration():
+    """The OCP's interval (constraints.yaml: horizon / nodes, rk4_substeps) against 64 RK4 steps
+    from tumbling states (velocity and body rates ~ N(0, 1), tilt up to 25 deg, any input, SOC
+    20-100 %): the prediction error per interval stays far below what the model itself knows."""
+    import casadi as ca
+
+    from energympc.ocp import NMPCConfig
+    from energympc.vehicle import model as mod
+    from energympc.vehicle.parameters import load_constraints
+
+    cfg = NMPCConfig.from_constraints()
+    c = load_constraints()
+    lo, hi = np.asarray(c.u_lower), np.asarray(c.u_upper)
+    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", 4)
+    f = lambda xx, uu, p, w: mod.dynamics(xx, uu, p, w)  # noqa: E731
+
+    def interval(steps):
+        return ca.Function("F", [x, u], [mod.rk4(f, x, u, ca.DM(PV), ca.DM.zeros(3), cfg.h, steps)])
+
+    coarse, fine = interval(cfg.rk4_substeps), interval(64)
+    rng = np.random.default_rng(3)
+    worst = np.zeros(4)
+    for _ in range(100):
+        xs = mod.hover_state(PV, rng.uniform(20, 100))
+        xs[0:6] = rng.normal(0, 1.0, 6)
+        axis = rng.normal(0, 1, 3)
+        half = np.radians(rng.uniform(0, 25)) / 2
+        xs[9:13] = [np.cos(half), *(np.sin(half) * axis / np.linalg.norm(axis))]
+        us = lo + (hi - lo) * rng.uniform(0, 1, 4)
+        e = np.abs(np.asarray(coarse(xs, us) - fine(xs, us)).ravel())
+        worst = np.maximum(worst, [e[0:3].max(), e[3:6].max(), e[6:9].max(), e[9:13].max()])
+    # velocity [m/s], body rates [rad/s], position [m], quaternion
+    assert np.all(worst < [1e-4, 1e-4, 1e-5, 3e-5]), worst

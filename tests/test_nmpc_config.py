@@ -29,10 +29,10 @@ def case():
     "line, new, key, form",
     [
         ("nodes: 25", "nodes: 100000", "nmpc.nodes", f"an integer in [2, {MAX_NODES}]"),
-        ("rk4_substeps: 4", "rk4_substeps: 1000000", "nmpc.rk4_substeps",
+        ("rk4_substeps: 2", "rk4_substeps: 1000000", "nmpc.rk4_substeps",
          f"an integer in [1, {MAX_RK4_SUBSTEPS}]"),
         ("horizon_s: 2.0", "horizon_s: 1.0e+6", "nmpc.horizon_s",
-         f"at most nodes * rk4_substeps * {MAX_RK4_STEP_S:g} s = 100 s"),
+         f"at most nodes * rk4_substeps * {MAX_RK4_STEP_S:g} s = 50 s"),
     ],
 )  # fmt: skip
 def test_run_with_a_constraints_file_beyond_the_limits_exits_2(tmp_path, capsys, line, new, key,
@@ -52,11 +52,12 @@ def test_run_with_a_constraints_file_beyond_the_limits_exits_2(tmp_path, capsys,
 
 def test_limits_are_the_edges_of_what_is_accepted():
     cfg = NMPCConfig()
-    cfg.replace(nodes=MAX_NODES, horizon_s=MAX_NODES * 4 * MAX_RK4_STEP_S)  # the edge: accepted
+    S = cfg.rk4_substeps
+    cfg.replace(nodes=MAX_NODES, horizon_s=MAX_NODES * S * MAX_RK4_STEP_S)  # the edge: accepted
     with pytest.raises(InputError, match="key 'nodes': expected an integer in"):
         cfg.replace(nodes=MAX_NODES + 1)
     with pytest.raises(InputError, match="key 'horizon_s'"):
-        cfg.replace(horizon_s=25 * 4 * MAX_RK4_STEP_S * 1.001)
+        cfg.replace(horizon_s=25 * S * MAX_RK4_STEP_S * 1.001)
     cfg.replace(rk4_substeps=MAX_RK4_SUBSTEPS)
     with pytest.raises(InputError, match="key 'rk4_substeps'"):
         cfg.replace(rk4_substeps=MAX_RK4_SUBSTEPS + 1)

@@ -31,7 +31,8 @@ def converged(case):
 
 def test_config_from_constraints_matches_report_case(case):
     cfg = case[2]
-    assert cfg.nodes == 25 and cfg.horizon_s == 2.0 and cfg.rk4_substeps == 4
+    # the report's 25 segments over H = 2 s; the RK4 substeps are ours (constraints.yaml)
+    assert cfg.nodes == 25 and cfg.horizon_s == 2.0 and cfg.rk4_substeps == 2
     assert cfg.Q == (1, 1, 1, 1, 1, 1, 10, 10, 10, 10, 10, 10, 10) and cfg.mayer_factor == 10
     with pytest.raises(InputError, match="R"):
         cfg.replace(R=(1, 1, -1, 1))

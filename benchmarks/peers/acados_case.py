@@ -11,7 +11,7 @@ symbolic functions (:func:`energympc.ocp.tracking_error`, :func:`energympc.vehic
 
     min  sum_{k<N} h * track * (e_k' diag(Q) e_k + du_k' diag(R) du_k)
          + track * mayer * e_N' diag(Q) e_N,      du_k = u_k - u_s,  track = w_track/track_scale
-    s.t. x_{k+1} = RK4(f, x_k, u_k, h), 4 substeps (acados ERK, 4 stages, 4 steps),
+    s.t. x_{k+1} = RK4(f, x_k, u_k, h), rk4_substeps steps (acados ERK, 4 stages),
          u_lower <= u_k <= u_upper (k < N),  p_d,k <= z_max (k = 1..N),  x_0 = measured.
 
 The cost is NONLINEAR_LS with y = [sqrt(track Q) e; sqrt(track R) du], W = 2 I, yref = 0, so that

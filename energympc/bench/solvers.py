@@ -2,7 +2,7 @@
 the ``energympc bench`` table.
 
 Case (:mod:`.case`): x0 at (0, 0, -1) m at rest, pitched -30 deg; reference: same position,
-upright, at rest; H = 2 s, N = 25, RK4 with 4 substeps, Q, R, mayer 10, u_s from
+upright, at rest; H = 2 s, N = 25, RK4 with 2 substeps, Q, R, mayer 10, u_s from
 constraints.yaml; closed loop at 50 Hz for 3 s on the simulator (200 Hz plant, identified 28 ms
 delay) with IPOPT warm, the embedded SQP converged and the embedded RTI (IPOPT cold: solves
 timed at every 10th state of the warm loop, or a full closed loop with ``full``); then an RTI

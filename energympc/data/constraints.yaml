@@ -10,7 +10,11 @@ bounds:
 nmpc:
   horizon_s: 2.0
   nodes: 25
-  rk4_substeps: 4
+  # 2 RK4 steps of 40 ms per 80 ms interval: per interval within 3e-5 m/s, 2e-6 m and 1e-5 of
+  # a 64-step solution at tumbling states (|omega| ~ 1 rad/s, any input; tests/test_model.py),
+  # every manoeuvre's closed-loop metrics equal to 5 digits to 4 steps (2026-12-20), stable for
+  # RC time constants above 15 ms; half the linearisation's work of 4 steps
+  rk4_substeps: 2
   Q: {v: [1, 1, 1], w: [1, 1, 1], p: [10, 10, 10], q: [10, 10, 10, 10]}
   R: [1, 1, 1, 1]
   mayer_factor: 10.0

@@ -57,7 +57,7 @@ class NMPCConfig:
 
     horizon_s: float = 2.0
     nodes: int = 25
-    rk4_substeps: int = 4
+    rk4_substeps: int = 2
     transcription: str = "multiple_shooting"
     radau_degree: int = 4
     battery_rc_states: int = M.MAX_RC
