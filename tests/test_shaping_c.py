@@ -1,7 +1,8 @@
 """The reference shaping in C (ems_shaping.c) against independent Python formulas: the
 integrator's conditions (CPython's math.hypot) and updates bit for bit at the zone's edges, the
-clamp on rows with NaN entries, the landing's knots and heading, the CasADi expressions of the
-landing phases that the supervisor's kernels compile, and the strict C99 build alone."""
+clamp on rows with NaN entries, the landing's knots and heading, the landing's reference
+against scipy.interpolate.PchipInterpolator bit for bit, the CasADi expressions of the landing
+phases that the supervisor's kernels compile, and the strict C99 build alone."""
 
 import ctypes
 import math
@@ -12,6 +13,7 @@ import subprocess
 import casadi as ca
 import numpy as np
 import pytest
+from scipy.interpolate import PchipInterpolator
 
 from energympc.solvers import shaping_c
 from energympc.solvers.library import STRICT_FLAGS
@@ -137,6 +139,63 @@ def test_landing_knots_heading_and_touchdown(height):
     for t, state, want in ((c.landing_end_s - 1e-9, down, 0), (c.landing_end_s, x, height < 0.03),
                            (c.landing_end_s, down, 1)):  # fmt: skip
         assert LIB.ems_shaper_touched_down(p, t, state.ctypes.data) == want
+
+
+def landing_states(c, t):
+    out = np.full((len(t), 13), 7.0)  # every entry written
+    t = np.ascontiguousarray(t, float)
+    LIB.ems_landing_states(ctypes.addressof(c), t.ctypes.data, len(t), out.ctypes.data)
+    return out
+
+
+def random_knots(rng, kind):
+    """(times, positions (4, 3)) of a kind of landing-like or arbitrary knots."""
+    h = rng.choice([0.1, 1.0, 1e-3, 7.0], 4) if kind % 2 else rng.uniform(0.1, 3.0, 4)
+    t = np.cumsum(h) + rng.uniform(-5.0, 50.0)
+    p = rng.normal(size=(4, 3)) * rng.choice([1.0, 1e-3, 100.0])
+    if kind == 1:
+        p = np.sort(p, axis=0)  # monotone
+    elif kind == 2:
+        p[1], p[3, 2] = p[0], p[2, 2]  # repeated values (a hold; a flare of length 0)
+    elif kind == 3:
+        p[:] = p[0]  # a landing from the ground: nothing moves
+    elif kind == 4:
+        p[2:, 2] = 0.0  # a descent ending on the ground
+    return t, p
+
+
+def test_landing_states_are_scipy_pchip_bit_for_bit():
+    rng = np.random.default_rng(11)
+    kinds = set()
+    for trial in range(3000):
+        kind = trial % 5
+        t, p = random_knots(rng, kind)
+        c = shaping_c.ShaperC()
+        c.land_t_s[:], c.land_p_m[:] = t.tolist(), p.ravel().tolist()
+        c.land_yaw_rad = float(rng.choice([rng.uniform(-4, 4), 0.0, -0.0]))
+        inside = np.concatenate([rng.uniform(t[0], t[-1], 30), t])
+        outside = np.array([t[0] - 1.0, t[0] - 1e-12, t[-1] + 1e-12, t[-1] + 1e3])
+        got = landing_states(c, np.concatenate([inside, outside]))
+        pos, n = PchipInterpolator(t, p, axis=0), len(inside)
+        want_p = pos(np.clip(np.concatenate([inside, outside]), t[0], t[-1]))
+        assert np.array_equal(got[:, 6:9], want_p)  # positions, the ends held outside
+        assert np.array_equal(got[:n, 0:3], pos.derivative()(inside))  # velocity
+        assert np.array_equal(got[n:, 0:3], np.zeros((4, 3)))  # at rest outside
+        assert not np.any(got[:, 3:6])  # no rate: the yaw is held
+        half = c.land_yaw_rad / 2 + 0.0  # (PPoly's sum starts from +0)
+        assert np.array_equal(got[:, 9:13], np.tile([math.cos(half), 0, 0, math.sin(half)],
+                                                    (len(got), 1)))  # fmt: skip
+        assert not np.any(np.signbit(got[:, [3, 4, 5, 10, 11]]))
+        kinds.add((kind, bool(np.any(np.diff(want_p[:n], axis=0) != 0))))
+    assert {(1, True), (3, False)} <= kinds  # moving and resting landings were met
+
+
+def test_landing_states_of_a_nan_time_are_nan():
+    c = shaping_c.ShaperC()
+    c.land_t_s[:], c.land_p_m[:] = [0.0, 1.0, 2.0, 3.0], [0, 0, -1.0] * 2 + [0, 0, -0.2, 0, 0, 0]
+    got = landing_states(c, [float("nan"), 1.5])
+    assert np.isnan(got[0, [0, 1, 2, 5, 6, 7, 8, 9, 12]]).all()
+    assert list(got[0, [3, 4, 10, 11]]) == [0.0] * 4 and np.isfinite(got[1]).all()
 
 
 def test_the_casadi_landing_phases_are_the_c_ones():

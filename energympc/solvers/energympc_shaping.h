@@ -6,8 +6,9 @@
  *   (ems_shape_clamp); ems_shaper_safe flags the period the clamp starts to bite;
  * - once a battery limit triggers, the reference becomes hold and land (ems_shaper_start_landing):
  *   hold land_hold_s, descend at land_descent_mps to flare_m, touch down at a quarter of that
- *   speed, each phase at least 0.1 s; its knots (times, positions, yaw) are kept here, the
- *   caller interpolates them (shape-preserving); ems_shaper_touched_down ends it;
+ *   speed, each phase at least 0.1 s; its knots (times, positions, yaw) are kept here and
+ *   ems_landing_states samples it (PCHIP: shape-preserving, so monotone between the knots);
+ *   ems_shaper_touched_down ends it;
  * - the offset-free integrator offset += k_i (p_ref - p) T, each entry clamped to
  *   +-integral_max_m, only near a set point (position error below integral_zone_m, speed below
  *   0.5 m/s, reference speed below 0.05 m/s) and never during a landing (ems_shaper_integrate);
@@ -19,13 +20,16 @@
  * a comparison and one or two operations per row (n rows); ems_shaper_integrate three
  * 3-vector norms (CPython's math.hypot, correctly rounded in practice) and three clamped
  * updates; ems_shaper_start_landing one atan2 and a handful of operations; the others a few
- * comparisons. Every number is computed in the order shaping.py documents (Python's min and
- * max, numpy's elementwise operations): built without FMA contraction, the numbers are
- * Python's bit for bit. */
+ * comparisons; ems_landing_states the coefficients of 4 PCHIPs of EMS_LAND_NKNOT knots (88
+ * divisions) then per row their values and derivatives (about 70 operations) and, when the
+ * yaw differs from the row before's, one cos and one sin. Every number is computed in the
+ * order shaping.py documents (Python's min and max, numpy's elementwise operations, SciPy's
+ * PCHIP steps): built without FMA contraction, the numbers are Python's bit for bit. */
 #ifndef ENERGYMPC_SHAPING_H
 #define ENERGYMPC_SHAPING_H
 
 #define EMS_SHAPE_NREF 13 /* entries of a reference row */
+#define EMS_LAND_NKNOT 4  /* knots of a landing: start, hold end, descent end, touchdown */
 
 /* ems_shaper_safe's result bits */
 #define EMS_SHAPE_LANDING 1 /* a landing runs: fly its reference (nothing else is decided) */
@@ -48,9 +52,9 @@ typedef struct {
   double landing_end_s;       /* its last knot's time [s] (inf without a landing) */
   int clamped;                /* the clamp bit the period before */
   double offset_m[3];         /* the integrator's reference shift (NED) [m] */
-  double land_t_s[4];         /* the landing's knots: times [s] */
-  double land_p_m[12];        /* positions (NED, 3 a knot) [m] */
-  double land_yaw_rad;        /* heading held [rad] */
+  double land_t_s[EMS_LAND_NKNOT];     /* the landing's knots: times [s] */
+  double land_p_m[3 * EMS_LAND_NKNOT]; /* positions (NED, 3 a knot) [m] */
+  double land_yaw_rad;                 /* heading held [rad] */
 } ems_shaper;
 
 /* No landing, no clamp noted, the offset zero. */
@@ -79,6 +83,16 @@ double ems_landing_time_s(const ems_shaper *s, const double *x);
  * descent end, touchdown) at (p, p, (pn, pe, -flare), (pn, pe, 0)), yaw atan2(2 (qw qz + qx qy),
  * 1 - 2 (qy^2 + qz^2)) held; the integrator reset. */
 void ems_shaper_start_landing(ems_shaper *s, double t, const double *x);
+
+/* The landing's reference rows at the n times t_s [s] into states (n rows of EMS_SHAPE_NREF,
+ * row-major), from the knots s holds (ems_shaper_start_landing; strictly increasing times):
+ * positions and yaw the shape-preserving piecewise cubic Hermite interpolants of the knots
+ * (PCHIP, Fritsch-Butland derivatives, one-sided three-point ends: pchip_coefficients), v_w
+ * and the yaw rate (omega_b z; x and y zero) their derivatives, q = (cos(yaw/2), 0, 0,
+ * sin(yaw/2)). Before the first knot the first one holds, after the last the last, at rest
+ * (zero v_w and yaw rate); a NaN time gives NaN entries (0 for omega x, y and q x, y).
+ * control.reference.TimeSeries of the knots, bit for bit. */
+void ems_landing_states(const ems_shaper *s, const double *t_s, int n, double *states);
 
 /* 1 when a landing ran to its end by t [s] and the state x is within touchdown_m of the ground. */
 int ems_shaper_touched_down(const ems_shaper *s, double t, const double *x);

@@ -1,11 +1,12 @@
 """The supervisor's reference shaping in C99 (issue 20, Build 1) and its ctypes binding.
 
 ``ems_shaping.c`` (API in ``energympc_shaping.h``) holds the below-ground clamp, the reference
-shift, the hold-and-land decision with its phases and knots, the touchdown test and the
-offset-free integrator that :class:`energympc.supervisor.shaping.ReferenceShaper` (and its
-``Clamped``, ``Shifted``) run; ``energympc export-c`` writes the same files into the C project
-(:func:`project_files`). Built with the solver library's flags without SLP vectorisation
-(:data:`energympc.solvers.library.PART_FLAGS`), cached by a hash of its source.
+shift, the hold-and-land decision with its phases, knots and reference (PCHIP), the touchdown
+test and the offset-free integrator that :class:`energympc.supervisor.shaping.ReferenceShaper`
+(and its ``Clamped``, ``Shifted``, ``Landing``) run; ``energympc export-c`` writes the same
+files into the C project (:func:`project_files`). Built with the solver library's flags
+without SLP vectorisation (:data:`energympc.solvers.library.PART_FLAGS`), cached by a hash of
+its source.
 
 Per-call cost: a ctypes call on a preallocated structure, the arguments converted by the
 function's ``argtypes`` (no numpy on the way).
@@ -20,6 +21,7 @@ from pathlib import Path
 from . import library as _library
 
 NREF = 13  # EMS_SHAPE_NREF
+NKNOT = 4  # EMS_LAND_NKNOT
 #: ems_shaper_safe's bits EMS_SHAPE_LANDING and EMS_SHAPE_NOTE (EMS_SHAPE_CLAMPED = 2 is the
 #: clamp state, which Clamped applies to every row itself)
 LANDING, NOTE = 1, 4
@@ -56,8 +58,8 @@ class ShaperC(ctypes.Structure):
         ("landing_end_s", ctypes.c_double),
         ("clamped", ctypes.c_int),
         ("offset_m", ctypes.c_double * 3),
-        ("land_t_s", ctypes.c_double * 4),
-        ("land_p_m", ctypes.c_double * 12),
+        ("land_t_s", ctypes.c_double * NKNOT),
+        ("land_p_m", ctypes.c_double * (3 * NKNOT)),
         ("land_yaw_rad", ctypes.c_double),
     ]
 
@@ -75,6 +77,7 @@ def functions() -> ctypes.CDLL:
         "ems_landing_phases": ([vp, d, vp], None),
         "ems_landing_time_s": ([vp, vp], d),
         "ems_shaper_start_landing": ([vp, d, vp], None),
+        "ems_landing_states": ([vp, vp, i, vp], None),
         "ems_shaper_touched_down": ([vp, d, vp], i),
         "ems_shaper_integrating": ([vp], i),
         "ems_shaper_integrate": ([vp, vp, vp, i], i),
