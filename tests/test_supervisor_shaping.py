@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from energympc.control.reference import SetPoint, TimeSeries
+from energympc.errors import InputError
 from energympc.supervisor import SupervisorConfig
 from energympc.supervisor.shaping import (
     Clamped,
@@ -130,3 +131,41 @@ def test_integrator_is_off_during_a_landing_and_with_zero_gain():
     landing.start_landing(0.0, x, {})
     landing.integrate(0.0, x, ref)
     assert not np.any(off.offset) and not np.any(landing.offset)
+
+
+def knots_series(ref):
+    """The TimeSeries (SciPy's PCHIP) of a landing's knots: the Python the C replaced."""
+    c = ref._c
+    return TimeSeries(list(c.land_t_s), np.reshape(c.land_p_m, (4, 3)), [c.land_yaw_rad] * 4)
+
+
+@pytest.mark.parametrize("height", [0.0, 0.01, 0.15, 0.4, 2.3])
+@pytest.mark.parametrize("yaw", [0.0, -0.0, 1.2, -3.1])
+def test_landing_reference_is_the_time_series_of_its_knots_bit_for_bit(height, yaw):
+    cfg = SupervisorConfig(land_hold_s=0.8, land_descent_mps=0.4, flare_m=0.15)
+    x = state(p=(0.3, -1.7, -height), yaw=yaw)
+    ref = landing_reference(4.02, x, cfg)
+    # the NMPC's horizons over the landing, and times before and after it
+    tt = np.concatenate([4.02 + 0.02 * k + 0.1 * np.arange(26) for k in range(0, 400, 7)])
+    tt = np.concatenate([tt, [0.0, 4.0, ref.t1, ref.t1 + 1e-9, 1e6]])
+    got, want = ref.states(tt), knots_series(ref).states(tt)
+    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    assert ref.states(4.5).shape == (1, 13) and ref.states([]).shape == (0, 13)
+    ro = tt[:26].copy()
+    ro.flags.writeable = False
+    assert np.array_equal(ref.states(ro), want[:26])  # a read-only time grid too
+
+
+def test_a_landing_keeps_its_knots_and_checks_them_as_the_time_series_did():
+    sh = ReferenceShaper(CFG)
+    first = sh.start_landing(1.0, state(p=(0, 0, -1.0)), {})
+    before = first.states([2.0])
+    sh.reset()
+    sh.start_landing(3.0, state(p=(5, 5, -2.0)), {})
+    assert np.array_equal(first.states([2.0]), before)  # its own copy of the knots
+    with pytest.raises(InputError, match="column 't': times must be strictly increasing"):
+        landing_reference(0.0, state(), SupervisorConfig(land_hold_s=0.0))
+    with pytest.raises(InputError, match="column 'z': reference below ground"):
+        landing_reference(0.0, state(p=(0, 0, 0.1)), CFG)
+    with pytest.raises(InputError, match="column 'position': non-finite value"):
+        landing_reference(0.0, state(p=(np.nan, 0, -1.0)), CFG)

@@ -29,10 +29,11 @@ the offset-free integrator), :mod:`.modes` (the mode state machine of 4) and
 In C (issue 20, Build 1; the code the exported C project builds): the mode machine, the
 primary's and the plans' checks (``ems_supervisor.c``, :mod:`energympc.solvers.supervisor_c`),
 the PID fallback (``ems_pid.c``, :mod:`energympc.solvers.pid_c`), the reference shaping's
-decisions (``ems_shaping.c``, :mod:`energympc.solvers.shaping_c`), the delay compensation and
-the estimate check (``ems_delay.c``, :mod:`energympc.solvers.delay_c`); the classes here
-call them and keep the records (events, fault names) and the reference objects. Still Python:
-the battery check, the landing reference's interpolation and the composition of a period.
+decisions and the landing reference's interpolation (``ems_shaping.c``,
+:mod:`energympc.solvers.shaping_c`), the delay compensation and the estimate check
+(``ems_delay.c``, :mod:`energympc.solvers.delay_c`); the classes here call them and keep the
+records (events, fault names) and the reference objects. Still Python: the battery check and
+the composition of a period.
 """
 
 from .config import CLOCKS, FALLBACK, LANDED, NMPC, V_MARGIN_CELL_V, Event, SupervisorConfig

@@ -14,11 +14,13 @@
 from __future__ import annotations
 
 import ctypes
+import math
 
 import casadi as ca
 import numpy as np
 
-from ..control.reference import Reference, TimeSeries
+from ..control.reference import Reference
+from ..errors import InputError
 from ..solvers import shaping_c
 from .config import SupervisorConfig
 
@@ -111,20 +113,54 @@ def landing_time_s(x: np.ndarray, cfg: SupervisorConfig) -> float:
     return shaping_c.functions().ems_landing_time_s(ctypes.addressof(c), x.ctypes.data)
 
 
-def _landing_series(c: shaping_c.ShaperC) -> TimeSeries:
-    """The landing whose knots ``c`` holds (ems_shaper_start_landing), shape-preserving in
-    between (monotone)."""
-    pts = np.array(c.land_p_m).reshape(4, 3)
-    return TimeSeries(list(c.land_t_s), pts, [c.land_yaw_rad] * 4, source="supervisor landing")
+def _check_knots(c: shaping_c.ShaperC) -> None:
+    """The knots' checks of :class:`~energympc.control.reference.TimeSeries` (its errors):
+    finite, strictly increasing times, NED z <= 0 (a landing from below the ground, or with
+    land_hold_s <= 0, raises)."""
+    where = "supervisor landing"
+    t, p = list(c.land_t_s), list(c.land_p_m)
+    for name, vals in (("t", t), ("position", p), ("yaw", [c.land_yaw_rad])):
+        if not all(map(math.isfinite, vals)):
+            raise InputError(f"{where}: column '{name}': non-finite value")
+    if any(b <= a for a, b in zip(t, t[1:], strict=False)):
+        raise InputError(f"{where}: column 't': times must be strictly increasing")
+    if any(z > 0 for z in p[2::3]):
+        raise InputError(f"{where}: column 'z': reference below ground (NED z must be <= 0)")
 
 
-def landing_reference(t: float, x: np.ndarray, cfg: SupervisorConfig) -> TimeSeries:
+class Landing(Reference):
+    """The hold-and-land reference of the knots an ``ems_shaper`` holds (a copy of ``c``, made
+    by ``ems_shaper_start_landing``), sampled by ``ems_landing_states``: positions and yaw
+    shape-preserving cubic (PCHIP: monotone between the knots), velocity and yaw rate their
+    derivatives; before ``t0`` the first knot, after ``t1`` the last one at rest. The numbers
+    of :class:`~energympc.control.reference.TimeSeries` of the knots, bit for bit."""
+
+    def __init__(self, c: shaping_c.ShaperC):
+        _check_knots(c)
+        self._c = shaping_c.ShaperC.from_buffer_copy(c)  # its own: a later landing leaves it
+        self._ptr = ctypes.addressof(self._c)
+        self._states = shaping_c.functions().ems_landing_states
+        self.t0, self.t1 = self._c.land_t_s[0], self._c.land_t_s[shaping_c.NKNOT - 1]
+
+    def states(self, t) -> np.ndarray:
+        t = np.ascontiguousarray(t, float)
+        if t.ndim != 1 or not t.flags.writeable:  # (from_buffer takes writeable buffers)
+            t = np.array(t, float).reshape(-1)
+        n = t.size
+        out = np.empty((n, shaping_c.NREF))
+        if n:  # (addresses by from_buffer: a quarter of the time of .ctypes.data)
+            self._states(self._ptr, ctypes.addressof(ctypes.c_char.from_buffer(t)), n,
+                         ctypes.addressof(ctypes.c_char.from_buffer(out)))  # fmt: skip
+        return out
+
+
+def landing_reference(t: float, x: np.ndarray, cfg: SupervisorConfig) -> Landing:
     """Hold-and-land from the position and yaw of ``x`` at time ``t`` [s]: hold, descend, flare
     to the ground directly below (the shape-preserving interpolation keeps it monotone)."""
     x = np.ascontiguousarray(x, float)
     c = _configured(cfg)
     shaping_c.functions().ems_shaper_start_landing(ctypes.addressof(c), float(t), x.ctypes.data)
-    return _landing_series(c)
+    return Landing(c)
 
 
 class ReferenceShaper:
@@ -203,7 +239,7 @@ class ReferenceShaper:
         """Switch to hold-and-land from ``x`` at ``t`` (the integrator reset); returns it."""
         x = np.ascontiguousarray(x, float)
         self._start(self._ptr, float(t), x.ctypes.data)
-        self.landing = _landing_series(self._c)
+        self.landing = Landing(self._c)
         self.notes.append(note)
         return self.landing
 
