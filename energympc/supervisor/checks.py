@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from ..battery import propulsion
-from ..solvers import delay_c, supervisor_c
+from ..solvers import battery_c, delay_c, supervisor_c
 from ..solvers.codegen import compile_functions
 from ..vehicle import quaternion as quat
 from ..vehicle.model import (
@@ -31,6 +31,7 @@ from ..vehicle.model import (
     IQ,
     ISOC,
     NP,
+    NU,
     NX,
     _effective_throttle_for_thrust,
     battery_state,
@@ -330,44 +331,75 @@ def _landing_voltage() -> ca.Function:
 
 class BatteryCheck:
     """Predictions behind the hold-and-land triggers, for the parameters ``params``, the hover
-    trim ``u_trim`` and parameter vector ``pv`` of the model.
+    trim ``u_trim`` and parameter vector ``pv`` of the model; ``throttle_min``: the lowest
+    throttle command (the fallback's held throttle is never pushed below it).
 
     ``v_min_cell_v`` [V]: the loaded cell voltage that triggers a landing (the config's, or the
     pack's cut-off + :data:`V_MARGIN_CELL_V`); ``hover_soc_rate`` [%/s]: the SOC drop of
-    hovering (report eq. 20 with the model's current at the trim).
+    hovering (report eq. 20 with the model's current at the trim). The decisions (these two,
+    the SOC and lowest cell voltage predicted, which limit starts a landing, the fallback's
+    throttle cap) are ``ems_battery.c``'s (:mod:`energympc.solvers.battery_c`); this class
+    computes the voltages they compare (compiled CasADi calls) and reads the plan.
     """
 
-    def __init__(self, params: Params, cfg: SupervisorConfig, u_trim: np.ndarray, pv: np.ndarray):
+    def __init__(self, params: Params, cfg: SupervisorConfig, u_trim: np.ndarray, pv: np.ndarray,
+                 throttle_min: float = -math.inf):  # fmt: skip
         self.cfg, self.u_trim, self.pv = cfg, u_trim, pv
+        self.throttle_min = float(throttle_min)
         x_h = np.zeros(NX)
         x_h[9], x_h[ISOC] = 1.0, 100.0
         i_hover = float(get_model().current(x_h, u_trim, pv))
-        self.hover_soc_rate = 100.0 * i_hover / (3600.0 * params.battery["capacity_ah"])
         # hover is one effective throttle at every pack state (thrust depends on it alone)
         self.d_eff_hover = _effective_throttle_for_thrust(
             params.data["mass_kg"] * params.data["gravity_mps2"], pv
         )
         self.cells = int(params.battery["cells"])
-        v_min = cfg.v_min_cell_v
-        self.v_min_cell_v = (float(params.battery["v_min_cell_v"]) + V_MARGIN_CELL_V
-                             if v_min is None else float(v_min))  # fmt: skip
+        lib = battery_c.functions()
+        self._mem, self._ptr = battery_c.new()
+        self._pv = np.ascontiguousarray(pv, float)
+        v_min, res = cfg.v_min_cell_v, cfg.battery_reserve_pct
+        lib.ems_battery_init(self._ptr, self._pv.ctypes.data, self.cells,
+                             float(params.battery["capacity_ah"]), i_hover,
+                             float(params.battery["v_min_cell_v"]), V_MARGIN_CELL_V,
+                             v_min is not None, 0.0 if v_min is None else float(v_min),
+                             res is not None, 0.0 if res is None else float(res))  # fmt: skip
+        self.v_min_cell_v = lib.ems_battery_binding_v_min_cell_v(self._ptr)
+        self.hover_soc_rate = lib.ems_battery_binding_hover_soc_rate(self._ptr)
+        self._soc, self._cell_v = lib.ems_battery_soc_pct, lib.ems_battery_cell_voltage_v
+        self._limits, self._within = lib.ems_battery_limits, lib.ems_battery_within_limits
+        self._out = (ctypes.c_double * 2)()
+        self._out_ptr = ctypes.addressof(self._out)
+        # the arrays handed over are copied into these (a pointer lookup costs more than a copy)
+        self._x, self._u, self._u_out = np.empty(NX), np.empty(NU), np.empty(NU)
+        self._x_ptr, self._u_ptr, self._u_out_ptr = (
+            a.ctypes.data for a in (self._x, self._u, self._u_out)
+        )
 
     @staticmethod
     def prepare() -> None:
         """Compile (or load from the cache) the landing prediction before a flight."""
         _landing_voltage()
 
+    @staticmethod
+    def plan_soc(info: dict) -> tuple[float, bool, float]:
+        """(the plan's last SOC [%] (nan without a plan), whether it has times, its horizon [s]:
+        last time - first): what :meth:`soc_pct` reads of a step's info."""
+        px, pt = info.get("predicted_x"), info.get("predicted_t")
+        soc = float(np.asarray(px)[-1, ISOC]) if px is not None else math.nan
+        return soc, pt is not None, float(pt[-1] - pt[0]) if pt is not None else 0.0
+
     def soc_pct(self, x: np.ndarray, info: dict) -> float:
         """Lower of two predictions of the SOC [%] one horizon ahead: the plan's last node, and
         hovering that long from ``x``. The second matters when the NMPC itself holds a terminal
         SOC reserve: its plan then bends to keep SOC_N at the reserve (and stops being a
-        flyable plan) instead of showing the crossing. Without a plan the horizon is 2 s."""
-        px, pt = info.get("predicted_x"), info.get("predicted_t")
-        horizon = float(pt[-1] - pt[0]) if pt is not None else 2.0
-        soc_pred = float(np.asarray(px)[-1, ISOC]) if px is not None else x[ISOC]
-        if not np.isfinite(soc_pred):
-            soc_pred = x[ISOC]
-        return min(soc_pred, x[ISOC] - self.hover_soc_rate * horizon)
+        flyable plan) instead of showing the crossing. Without a plan the horizon is 2 s
+        (``ems_battery_soc_pct``)."""
+        return self._soc(self._ptr, float(x[ISOC]), *self.plan_soc(info))
+
+    def lowest_cell_v(self, v_ptr: int, n: int) -> float:
+        """The lowest finite of the ``n`` pack voltages [V] at address ``v_ptr`` per cell; inf
+        when none is (``ems_battery_cell_voltage_v``)."""
+        return self._cell_v(self._ptr, v_ptr, n)
 
     def cell_voltage_v(self, x: np.ndarray, info: dict, u_last: np.ndarray) -> float:
         """Lowest loaded cell voltage [V] of: the plan (the model's terminal voltage at each node
@@ -399,5 +431,36 @@ class BatteryCheck:
                 pu = np.asarray(pu, float)
                 pu = np.vstack([pu, pu[-1:]])[:n]
                 v = np.asarray(_voltage_map(n_rc, n)(px.T, pu.T, self.pv)).ravel()
-                vs.extend(v[np.isfinite(v)].tolist())
-        return min(vs) / self.cells if vs else math.inf
+                vs.extend(v.tolist())
+        v = np.array(vs, float)
+        return self.lowest_cell_v(v.ctypes.data, v.size)
+
+    def limit(self, landing: bool, x: np.ndarray, info: dict,
+              v_cell: Callable[[], float]) -> tuple[int, float, float]:  # fmt: skip
+        """(the limit that starts hold-and-land now: ``battery_c.NONE``, ``SOC_RESERVE`` or
+        ``V_MIN_CELL``, the note's predicted SOC [%] and cell voltage [V]) given whether a
+        landing runs, the state ``x`` and the step's ``info``; ``v_cell()`` gives the lowest
+        predicted cell voltage, called only when the decision needs it
+        (``ems_battery_limits``)."""
+        args = (self._ptr, landing, float(x[ISOC]), *self.plan_soc(info))
+        code = self._limits(*args, math.nan, self._out_ptr)
+        if code == battery_c.NEEDS_VOLTAGE:
+            code = self._limits(*args, v_cell(), self._out_ptr)
+        return code, self._out[0], self._out[1]
+
+    def within_limits(self, x: np.ndarray, u: np.ndarray, v_min_cell_v: float,
+                      i_max_a: float) -> np.ndarray:  # fmt: skip
+        """The fallback's command ``u`` with its throttle held to the battery limits
+        ``v_min_cell_v`` [V], ``i_max_a`` [A] (not finite: none) at the state ``x``: at most the
+        model's throttle cap there, at least ``throttle_min`` (``ems_battery_within_limits``);
+        ``u`` itself when nothing is held (no limit, a non-finite or misshapen ``u`` or ``x``)."""
+        u = np.asarray(u, float)
+        x = np.asarray(x, float)
+        if u.shape != (NU,) or x.shape != (NX,):
+            return u
+        self._u[:] = u
+        self._x[:] = x
+        if not self._within(self._ptr, self._x_ptr, self._u_ptr, v_min_cell_v, i_max_a,
+                            self.throttle_min, self._u_out_ptr):  # fmt: skip
+            return u
+        return self._u_out.copy()

@@ -130,9 +130,8 @@ def post_function(n_rc: int, n: int) -> ca.Function:
       (:func:`.checks.landing_voltage_expr`, a landing from x started one horizon [s] from
       now: :func:`.shaping.landing_time_s` with land = the config's land_hold_s, flare_m,
       land_descent_mps) and of the n plan nodes under their inputs;
-    - out: z_max [m], tilt_max [rad] of X (:func:`plan_envelope`); the lowest and the sum of v
-      (the sum is finite when every entry is: then the lowest is the battery check's); 1 if
-      every entry of X is finite (else 0); 1 if u is finite; 1 if u is outside [u_lo, u_hi].
+    - out: z_max [m], tilt_max [rad] of X (:func:`plan_envelope`); 1 if every entry of X is
+      finite (else 0); 1 if u is finite; 1 if u is outside [u_lo, u_hi].
     """
     x, u_last, p = ca.MX.sym("x", NX), ca.MX.sym("u_last", NU), ca.MX.sym("p", NP)
     X, U = ca.MX.sym("X", NX_BASE + n_rc, n), ca.MX.sym("U", NU, n)
@@ -144,7 +143,7 @@ def post_function(n_rc: int, n: int) -> ca.Function:
     v = ca.vertcat(get_model().voltage(x, u_last, p), landing_voltage_expr(x, p, us, de, T),
                    get_model(n_rc).voltage.map(n)(X, U, p).T)  # fmt: skip
     z_max, tilt_max = plan_envelope(NX_BASE + n_rc, n)(X)
-    out = ca.vertcat(z_max, tilt_max, ca.mmin(v), ca.sum1(v), _all_finite(X), _all_finite(u),
+    out = ca.vertcat(z_max, tilt_max, _all_finite(X), _all_finite(u),
                      ca.mmax(ca.vertcat(u < lo, u > hi)))  # fmt: skip
     return ca.Function(f"sup_post_{n_rc}_{n}",
                        [x, u_last, X, U, u, lo, hi, p, us, de, horizon, land], [v, out],
@@ -213,8 +212,8 @@ class StepKernels:
             a["u_hi"][:] = self.hi_tol
             cfg = self.cfg
             a["land"][:] = (cfg.land_hold_s, cfg.flare_m, cfg.land_descent_mps)
-            bufs = (fc, a["X"].T, a["U"].T, a["x"], a["u_last"], a["horizon"], a["u"], r["v"],
-                    r["out"])  # fmt: skip
+            bufs = (fc, a["X"].T, a["U"].T, a["x"], a["u_last"], a["horizon"], a["u"],
+                    (r["v"].ctypes.data, r["v"].size), r["out"])  # fmt: skip
             self._post[(n_rc, n)] = bufs
         self._post_last = (n_rc, n, bufs)
         return bufs
@@ -299,11 +298,9 @@ class StepKernels:
         ub[:] = u_last
         T[0] = horizon
         fc.call()
-        z_max, tilt_max, v_min, v_sum, x_finite, u_finite, u_outside = out.tolist()
-        if not math.isfinite(v_sum):  # as BatteryCheck.cell_voltage_v: non-finite plan
-            w = v[2:]  # voltages are left out (and Python's min of the rest)
-            v_min = min([float(v[0]), float(v[1]), *w[np.isfinite(w)].tolist()])
+        z_max, tilt_max, x_finite, u_finite, u_outside = out.tolist()
+        v_cell = self.battery.lowest_cell_v(*v)  # as BatteryCheck.cell_voltage_v
         if u is None:
-            return PlanNumbers(z_max, tilt_max, x_finite == 1.0, v_min / self.battery.cells)
-        return PlanNumbers(z_max, tilt_max, x_finite == 1.0, v_min / self.battery.cells,
-                           u_finite == 1.0, u_outside == 1.0)  # fmt: skip
+            return PlanNumbers(z_max, tilt_max, x_finite == 1.0, v_cell)
+        return PlanNumbers(z_max, tilt_max, x_finite == 1.0, v_cell, u_finite == 1.0,
+                           u_outside == 1.0)  # fmt: skip

@@ -16,7 +16,8 @@ import numpy as np
 from ..control.delay import DelayCompensator
 from ..control.reference import Reference
 from ..errors import FLIGHT_ERRORS, exception_record
-from ..vehicle.model import IDF, IDFDIFF, ISOC, NX, get_model, hover_trim
+from ..solvers import battery_c
+from ..vehicle.model import IDF, NX, hover_trim
 from ..vehicle.model import param_vector as _param_vector
 from ..vehicle.parameters import Constraints, Params, load_constraints
 from .checks import BatteryCheck, EstimateCheck, PlanCheck, PrimaryCheck
@@ -117,7 +118,7 @@ class Supervisor:
         self.estimate = EstimateCheck(cfg, self.comp.propagate)
         self.check_primary = PrimaryCheck(cfg, self.lo, self.hi, self.z_max_m)
         self.plans = PlanCheck(cfg.plan_consistency_m)
-        self.battery = BatteryCheck(params, cfg, self.u_trim, self.pv)
+        self.battery = BatteryCheck(params, cfg, self.u_trim, self.pv, self.lo[IDF])
         self.kernels = StepKernels(cfg, self.comp, self.battery, self.lo, self.hi, compiled)
         self.modes = ModeMachine(cfg, callable(getattr(fallback, "handover", None)))
         self.shaper = ReferenceShaper(cfg)
@@ -274,20 +275,20 @@ class Supervisor:
     def _battery_limits(self, t: float, x: np.ndarray, info: dict,
                         plan: PlanNumbers | None = None) -> Reference | None:  # fmt: skip
         """Start hold-and-land when the predicted SOC crosses the reserve or the predicted cell
-        voltage the cut-off (``plan``'s when computed already); returns the landing reference
-        when one started now."""
-        cfg = self.cfg
-        started = None
-        if cfg.battery_reserve_pct is not None and self.shaper.landing is None:
-            soc_pred = self.battery.soc_pct(x, info)
-            if soc_pred < cfg.battery_reserve_pct:
-                started = self._start_landing(t, x, soc_pred)
-        v_min = self.battery.v_min_cell_v
-        if self.shaper.landing is None and math.isfinite(v_min):
-            v_pred = plan.v_cell_min_v if plan is not None else self.predicted_cell_voltage(x, info)
-            if v_pred < v_min:
-                started = self._start_landing(t, x, float(x[ISOC]), "v_min_cell", v_pred)
-        return started
+        voltage the trigger (``plan``'s when computed already; the decision is
+        ``ems_battery_limits``, :meth:`.checks.BatteryCheck.limit`); returns the landing
+        reference when one started now."""
+
+        def v_cell() -> float:  # computed only when the decision needs it
+            return plan.v_cell_min_v if plan is not None else self.predicted_cell_voltage(x, info)
+
+        landing = self.shaper.landing is not None
+        limit, soc_pred, v_pred = self.battery.limit(landing, x, info, v_cell)
+        if limit == battery_c.SOC_RESERVE:
+            return self._start_landing(t, x, soc_pred)
+        if limit == battery_c.V_MIN_CELL:
+            return self._start_landing(t, x, soc_pred, "v_min_cell", v_pred)
+        return None
 
     def _start_landing(self, t: float, x: np.ndarray, soc_pred: float, limit: str = "soc_reserve",
                        v_cell_pred: float | None = None) -> Reference:  # fmt: skip
@@ -348,23 +349,13 @@ class Supervisor:
     def _within_battery_limits(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The fallback's throttle held to the primary's battery limits (``v_min_cell_v``,
         ``i_max_a`` of its config): the same throttle cap as the NMPC's
-        (energympc.control.nmpc), at the present estimate. The PID knows nothing of the pack;
+        (energympc.control.nmpc), at the present estimate
+        (:meth:`.checks.BatteryCheck.within_limits`). The PID knows nothing of the pack:
         without this a fallback late in a discharge could pull the cell voltage below the
         cut-off the NMPC was keeping."""
         cfg = getattr(self.primary, "cfg", None)
-        vmin = getattr(cfg, "v_min_cell_v", -math.inf)
-        imax = getattr(cfg, "i_max_a", math.inf)
-        u = np.asarray(u, float)
-        if not (math.isfinite(vmin) or math.isfinite(imax)) or u.shape != self.lo.shape:
-            return u
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(x))):
-            return u
-        cap = float(get_model().throttle_cap(x, u[IDFDIFF], self.pv,
-                                             vmin if math.isfinite(vmin) else -1e3,
-                                             imax if math.isfinite(imax) else 1e9)[0])  # fmt: skip
-        out = u.copy()
-        out[IDF] = min(u[IDF], max(cap, self.lo[IDF]))
-        return out
+        return self.battery.within_limits(x, u, getattr(cfg, "v_min_cell_v", -math.inf),
+                                          getattr(cfg, "i_max_a", math.inf))  # fmt: skip
 
     def _release_ms(self, step_ms: float, p: _Primary) -> float:
         """Release time [ms] of the command: an on-time NMPC command when it is ready; a late
