@@ -110,6 +110,26 @@ def test_voltage_crossing_starts_hold_and_land_with_the_soc_now():
     assert off.limits(30.1)[:2] == (battery_c.SOC_RESERVE, 29.6)
 
 
+def test_one_call_check_takes_the_lowest_finite_voltage_of_the_plan():
+    b = Battery(reserve=30.0)
+    out = (ctypes.c_double * 3)(-1.0, -1.0, -1.0)
+
+    def check(now, plan, v, landing=False):
+        v = np.ascontiguousarray(v, float)
+        code = b.lib.ems_battery_check(b.ptr, landing, now, plan, True, 2.0, v.ctypes.data,
+                                       v.size, ctypes.addressof(out))  # fmt: skip
+        return code, out[0], out[1], out[2]
+
+    # a plan node's non-finite voltage is left out: 13.2 V, 3.3 V a cell, below 3.35 V
+    assert check(50.0, 49.0, [15.0, 14.6, NAN, 13.2, INF]) == (battery_c.V_MIN_CELL, 50.0, 3.3,
+                                                               3.3)  # fmt: skip
+    code, _, _, v_cell = check(50.0, 49.0, [15.0, 14.6, 14.0])
+    assert code == battery_c.NONE and v_cell == 3.5  # the lowest, decided on: above
+    assert check(30.2, 30.1, [15.0, 13.0])[:2] == (battery_c.SOC_RESERVE, 29.7)  # SOC first
+    assert check(50.0, NAN, [NAN, NAN])[0::3] == (battery_c.NONE, INF)  # nothing predicted
+    assert check(20.0, 10.0, [12.0], landing=True)[0] == battery_c.NONE  # a landing runs
+
+
 @pytest.fixture(scope="module")
 def late():
     """An end-of-life pack's supervisor battery check, the lowest throttle of the constraints."""

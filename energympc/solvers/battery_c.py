@@ -100,6 +100,7 @@ def functions() -> ctypes.CDLL:
         "ems_battery_soc_pct": ([vp, d, d, i, d], d),
         "ems_battery_cell_voltage_v": ([vp, vp, i], d),
         "ems_battery_limits": ([vp, i, d, d, i, d, d, vp], i),
+        "ems_battery_check": ([vp, i, d, d, i, d, vp, i, vp], i),
         "ems_battery_within_limits": ([vp, vp, vp, d, d, d, vp], i),
         "ems_battery_binding_size": ([], ctypes.c_size_t),
         "ems_battery_binding_v_min_cell_v": ([vp], d),

@@ -64,6 +64,14 @@ int ems_battery_limits(const ems_battery *b, int landing, double soc_now_pct, do
   return EMS_BATT_V_MIN_CELL;
 }
 
+int ems_battery_check(const ems_battery *b, int landing, double soc_now_pct, double soc_plan_pct,
+                      int has_times, double horizon_s, const double *v_pack_v, int n,
+                      double *out) {
+  out[2] = ems_battery_cell_voltage_v(b, v_pack_v, n);
+  return ems_battery_limits(b, landing, soc_now_pct, soc_plan_pct, has_times, horizon_s, out[2],
+                            out);
+}
+
 int ems_battery_within_limits(ems_battery *b, const double *x, const double *u,
                               double v_min_cell_v, double i_max_a, double throttle_min,
                               double *u_out) {

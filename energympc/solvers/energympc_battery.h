@@ -19,10 +19,11 @@
  *
  * No allocation (the caller owns the struct), no system call. Fixed worst case per call:
  * ems_battery_limits and ems_battery_soc_pct a handful of operations; ems_battery_cell_voltage_v
- * one comparison per voltage (n); ems_battery_within_limits EMS_BATT_NX + EMS_BATT_NU finiteness
- * tests and one call of the generated cap (a fixed 12 Newton steps). The numbers are computed in
- * the order of the Python they replaced (Python's min(a, b) is a unless b < a, max(a, b) a unless
- * b > a): built without FMA contraction, they are its numbers bit for bit.
+ * and ems_battery_check one comparison per voltage (n) and a handful more;
+ * ems_battery_within_limits EMS_BATT_NX + EMS_BATT_NU finiteness tests and one call of the
+ * generated cap (a fixed 12 Newton steps). The numbers are computed in the order of the Python
+ * they replaced (Python's min(a, b) is a unless b < a, max(a, b) a unless b > a): built without
+ * FMA contraction, they are its numbers bit for bit.
  */
 #ifndef ENERGYMPC_BATTERY_H
 #define ENERGYMPC_BATTERY_H
@@ -78,6 +79,12 @@ double ems_battery_cell_voltage_v(const ems_battery *b, const double *v_pack_v, 
  * out[1] the predicted cell voltage [V] (EMS_BATT_V_MIN_CELL only). */
 int ems_battery_limits(const ems_battery *b, int landing, double soc_now_pct, double soc_plan_pct,
                        int has_times, double horizon_s, double v_cell_v, double *out);
+
+/* The whole check of a period with the pack voltages v_pack_v (n) at hand: their lowest cell
+ * voltage (ems_battery_cell_voltage_v) into out[2], then ems_battery_limits with it. */
+int ems_battery_check(const ems_battery *b, int landing, double soc_now_pct, double soc_plan_pct,
+                      int has_times, double horizon_s, const double *v_pack_v, int n,
+                      double *out);
 
 /* The fallback's command u (EMS_BATT_NU) held to the battery limits v_min_cell_v [V] and
  * i_max_a [A] (not finite: none) at the state x (EMS_BATT_NX): the throttle at most the model's

@@ -367,7 +367,8 @@ class BatteryCheck:
         self.hover_soc_rate = lib.ems_battery_binding_hover_soc_rate(self._ptr)
         self._soc, self._cell_v = lib.ems_battery_soc_pct, lib.ems_battery_cell_voltage_v
         self._limits, self._within = lib.ems_battery_limits, lib.ems_battery_within_limits
-        self._out = (ctypes.c_double * 2)()
+        self._decide = lib.ems_battery_check
+        self._out = (ctypes.c_double * 3)()
         self._out_ptr = ctypes.addressof(self._out)
         # the arrays handed over are copied into these (a pointer lookup costs more than a copy)
         self._x, self._u, self._u_out = np.empty(NX), np.empty(NU), np.empty(NU)
@@ -447,6 +448,15 @@ class BatteryCheck:
         if code == battery_c.NEEDS_VOLTAGE:
             code = self._limits(*args, v_cell(), self._out_ptr)
         return code, self._out[0], self._out[1]
+
+    def check(self, landing: bool, soc_now_pct: float, plan_soc: tuple[float, bool, float],
+              v_ptr: int, n: int) -> tuple[int, float, float]:  # fmt: skip
+        """:meth:`limit` with the ``n`` predicted pack voltages [V] at address ``v_ptr`` at hand,
+        in one call (``ems_battery_check``): (limit, the note's predicted SOC [%] (nan without a
+        start), the lowest predicted cell voltage [V] (:meth:`lowest_cell_v`)); ``plan_soc``:
+        :meth:`plan_soc`'s numbers of the plan."""
+        code = self._decide(self._ptr, landing, soc_now_pct, *plan_soc, v_ptr, n, self._out_ptr)
+        return code, self._out[0] if code else math.nan, self._out[2]
 
     def within_limits(self, x: np.ndarray, u: np.ndarray, v_min_cell_v: float,
                       i_max_a: float) -> np.ndarray:  # fmt: skip

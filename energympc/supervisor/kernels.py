@@ -14,7 +14,8 @@ through :class:`energympc.solvers.fastcall.FastFunction` (ctypes on preallocated
   there is none, from a one-period prediction from the last accepted state);
 - after it, :func:`post_function`: the plan's highest NED z and largest tilt (the envelope
   check), and the loaded pack voltages of the battery check (present state under the last
-  command, end of a landing started one horizon from now, every node of the plan).
+  command, end of a landing started one horizon from now, every node of the plan), decided on
+  in C by one more call (``ems_battery_check``, :mod:`energympc.solvers.battery_c`).
 
 Two calls, not one: the plan is the primary's answer to x_hat. The delay prediction reads the
 last commands from a ring the input history keeps in the call's own buffers
@@ -45,8 +46,9 @@ from ..control.delay import (
     propagate_states,
     ring_substeps,
 )
+from ..solvers import battery_c
 from ..solvers.fastcall import FastFunction
-from ..vehicle.model import IP, IQ, IV, NP, NU, NX, NX_BASE, get_model
+from ..vehicle.model import IP, IQ, ISOC, IV, NP, NU, NX, NX_BASE, get_model
 from .checks import BatteryCheck, landing_voltage_expr
 from .config import SupervisorConfig
 from .shaping import landing_time_s
@@ -161,7 +163,9 @@ class PlanNumbers:
     """What the post call says of one step of the primary: its plan's highest NED z [m],
     largest tilt [rad], whether the plan is finite, the lowest predicted loaded cell voltage [V]
     (:meth:`.checks.BatteryCheck.cell_voltage_v`); whether its command is finite and outside
-    the bounds (+ ``bound_tol``) (None: command not checked here)."""
+    the bounds (+ ``bound_tol``) (None: command not checked here); the battery limit that starts
+    hold-and-land now (``battery_c.*``, :meth:`.checks.BatteryCheck.check`) and the note's
+    predicted SOC [%]."""
 
     z_max_m: float
     tilt_max_rad: float
@@ -169,6 +173,8 @@ class PlanNumbers:
     v_cell_min_v: float
     u_finite: bool | None = None
     u_outside: bool | None = None
+    limit: int = battery_c.NONE
+    soc_predicted_pct: float = math.nan
 
 
 class StepKernels:
@@ -260,11 +266,13 @@ class StepKernels:
                 x_next = self._x_next.copy()
         return (self._jump.tolist() if check else None), x_hat, x_next
 
-    def plan(self, x: np.ndarray, info: dict, u_last: np.ndarray, u=None) -> PlanNumbers | None:
+    def plan(self, x: np.ndarray, info: dict, u_last: np.ndarray, u=None,
+             landing: bool = False) -> PlanNumbers | None:  # fmt: skip
         """One call for the envelope and battery checks of the plan in ``info`` (``predicted_x``
         (n, 14 + n_rc), ``predicted_u`` (n - 1 or more, 4) or none: ``u_last`` throughout,
         ``predicted_t``) from the finite state ``x``, and the primary's command ``u`` (when it
-        has 4 entries); None without a plan of that form."""
+        has 4 entries), and one for the battery check's decision on its voltages (``landing``:
+        a hold-and-land runs already); None without a plan of that form."""
         px = info.get("predicted_x")
         if px is None:
             return None
@@ -299,8 +307,12 @@ class StepKernels:
         T[0] = horizon
         fc.call()
         z_max, tilt_max, x_finite, u_finite, u_outside = out.tolist()
-        v_cell = self.battery.lowest_cell_v(*v)  # as BatteryCheck.cell_voltage_v
-        if u is None:
-            return PlanNumbers(z_max, tilt_max, x_finite == 1.0, v_cell)
-        return PlanNumbers(z_max, tilt_max, x_finite == 1.0, v_cell, u_finite == 1.0,
-                           u_outside == 1.0)  # fmt: skip
+        # as BatteryCheck.soc_pct and cell_voltage_v, decided as BatteryCheck.limit
+        plan_soc = (float(px[-1, ISOC]), pt is not None, horizon)
+        limit, soc_pred, v_cell = self.battery.check(landing, float(x[ISOC]), plan_soc, *v)
+        if u is not None:
+            u_finite, u_outside = u_finite == 1.0, u_outside == 1.0
+        else:
+            u_finite = u_outside = None
+        return PlanNumbers(z_max, tilt_max, x_finite == 1.0, v_cell, u_finite, u_outside, limit,
+                           soc_pred)  # fmt: skip

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -264,7 +265,8 @@ class Supervisor:
         else:
             elapsed_ms = (self.clock() - w0) * 1e3 + injected
         wall_s = time.perf_counter() - own
-        plan = self.kernels.plan(x, info, self.comp.history.last, u)
+        landing = self.shaper.landing is not None  # (the battery check decides nothing then)
+        plan = self.kernels.plan(x, info, self.comp.history.last, u, landing)
         faults = exc_faults  # the step raised: nothing else to check
         if u is not None:
             faults = exc_faults + self.check_primary(u, info, elapsed_ms, plan)
@@ -278,12 +280,12 @@ class Supervisor:
         voltage the trigger (``plan``'s when computed already; the decision is
         ``ems_battery_limits``, :meth:`.checks.BatteryCheck.limit`); returns the landing
         reference when one started now."""
-
-        def v_cell() -> float:  # computed only when the decision needs it
-            return plan.v_cell_min_v if plan is not None else self.predicted_cell_voltage(x, info)
-
-        landing = self.shaper.landing is not None
-        limit, soc_pred, v_pred = self.battery.limit(landing, x, info, v_cell)
+        if plan is not None:  # decided with the plan's numbers (kernels.StepKernels.plan)
+            limit, soc_pred, v_pred = plan.limit, plan.soc_predicted_pct, plan.v_cell_min_v
+        else:  # the general path's voltages, computed only when the decision needs them
+            later = partial(self.predicted_cell_voltage, x, info)
+            landing = self.shaper.landing is not None
+            limit, soc_pred, v_pred = self.battery.limit(landing, x, info, later)
         if limit == battery_c.SOC_RESERVE:
             return self._start_landing(t, x, soc_pred)
         if limit == battery_c.V_MIN_CELL:
