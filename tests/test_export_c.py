@@ -29,17 +29,30 @@ def x86_csv(project):
     build = subprocess.run(["make", "-C", str(project)], capture_output=True, text=True)
     assert build.returncode == 0, build.stderr  # -Werror: any warning fails the build
     assert "warning" not in build.stderr.lower()
+    _assert_supervisor_archive(project)
     run = subprocess.run(["./example_closed_loop", "x86.csv"], cwd=project, capture_output=True,
                          text=True, timeout=120)  # fmt: skip
     assert run.returncode == 0, run.stdout + run.stderr  # 0: ended within 1 cm of the target
     return pd.read_csv(project / "x86.csv")
 
 
+def _assert_supervisor_archive(d):
+    """The supervisor's C parts, the battery check among them, are in the built archive."""
+    ar = subprocess.run(["ar", "t", str(d / "libenergympc_supervisor.a")], capture_output=True,
+                        text=True)  # fmt: skip
+    assert ar.returncode == 0, ar.stderr
+    members = set(ar.stdout.split())
+    for o in ("ems_supervisor.o", "ems_pid.o", "ems_shaping.o", "ems_delay.o", "ems_battery.o",
+              "ems_battery_model.o"):  # fmt: skip
+        assert o in members, o
+
+
 def test_project_files_and_header(project):
     names = {p.name for p in project.iterdir()}
     for f in ("energympc_nmpc.h", "energympc_dims.h", "ems_model.c", "riccati.c", "qp.c",
               "rti.c", "ems_platform.c", "closed_loop.c", "example_closed_loop.c",
-              "Makefile"):  # fmt: skip
+              "Makefile", "energympc_battery.h", "energympc_battery_dims.h", "ems_battery.c",
+              "ems_battery_model.c"):  # fmt: skip
         assert f in names
     h = (project / "energympc_nmpc.h").read_text()
     tokens = ("EMS_OK", "EMS_MAX_ITER", "EMS_INFEASIBLE", "EMS_NONFINITE", "EMS_FACTORIZATION",
@@ -88,6 +101,7 @@ def test_aarch64_under_qemu_matches_x86(project, x86_csv, tmp_path):
     build = subprocess.run(["make", "-C", str(d), f"CC={cc}", "LDFLAGS=-static"],
                            capture_output=True, text=True)  # fmt: skip
     assert build.returncode == 0, build.stderr
+    _assert_supervisor_archive(d)
     info = subprocess.run(["file", str(d / "example_closed_loop")], capture_output=True,
                           text=True)  # fmt: skip
     assert info.returncode != 0 or "aarch64" in info.stdout or "ARM" in info.stdout

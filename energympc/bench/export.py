@@ -4,8 +4,8 @@ limits, model parameters, the case), a Makefile and ``example_closed_loop.c``, w
 report's benchmark case (:mod:`.case`) against the exported plant and writes a CSV; and the
 battery EKF (:mod:`energympc.solvers.ekf_c`) for the vehicle's pack with ``example_ekf.c``,
 which runs it over a samples CSV; and the supervisor's decision logic
-(:mod:`energympc.solvers.supervisor_c`, :mod:`energympc.solvers.pid_c`:
-``libenergympc_supervisor.a``)."""
+(:mod:`energympc.solvers.supervisor_c`, :mod:`energympc.solvers.pid_c`, the shaping, the delay
+compensation and the battery check: ``libenergympc_supervisor.a``)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..battery import BatteryParams
 from ..control.pid import PIDGains
-from ..solvers import delay_c, ekf_c, pid_c, shaping_c, supervisor_c
+from ..solvers import battery_c, delay_c, ekf_c, pid_c, shaping_c, supervisor_c
 from ..solvers.library import STRICT_FLAGS, _static, project_files
 from ..vehicle import model as M
 from .case import benchmark_case
@@ -92,7 +92,8 @@ CFLAGS ?= -O2
 STRICT = {strict}
 OBJ = ems_model.o riccati.o qp.o rti.o ems_platform.o closed_loop.o energympc_defaults.o
 EKF_OBJ = ems_ekf_model.o ems_ekf.o ems_ekf_defaults.o
-SUP_OBJ = ems_supervisor.o ems_pid_model.o ems_pid.o ems_shaping.o ems_delay_model.o ems_delay.o
+SUP_OBJ = ems_supervisor.o ems_pid_model.o ems_pid.o ems_shaping.o ems_delay_model.o ems_delay.o \
+    ems_battery_model.o ems_battery.o
 
 all: example_closed_loop example_ekf libenergympc_supervisor.a
 
@@ -146,6 +147,7 @@ def export_project(directory, cfg=None, params=None, constraints=None) -> list[P
     files.update(shaping_c.project_files())  # the reference shaping
     files.update(pid_c.project_files(tuple(f.name for f in fields(PIDGains))))
     files.update(delay_c.project_files())  # the delay compensation and the estimate check
+    files.update(battery_c.project_files())  # the battery check and the fallback's cap
     files["Makefile"] = MAKEFILE.format(strict=STRICT_FLAGS)
     with staged_folder(directory) as tmp:  # all the project or none of it
         for name, text in files.items():
