@@ -31,9 +31,10 @@ primary's and the plans' checks (``ems_supervisor.c``, :mod:`energympc.solvers.s
 the PID fallback (``ems_pid.c``, :mod:`energympc.solvers.pid_c`), the reference shaping's
 decisions and the landing reference's interpolation (``ems_shaping.c``,
 :mod:`energympc.solvers.shaping_c`), the delay compensation and the estimate check
-(``ems_delay.c``, :mod:`energympc.solvers.delay_c`); the classes here call them and keep the
-records (events, fault names) and the reference objects. Still Python: the battery check and
-the composition of a period.
+(``ems_delay.c``, :mod:`energympc.solvers.delay_c`), the battery check's decisions and the
+fallback's throttle cap (``ems_battery.c``, :mod:`energympc.solvers.battery_c`; the voltages it
+compares are compiled CasADi calls); the classes here call them and keep the records (events,
+fault names) and the reference objects. Still Python: the composition of a period.
 """
 
 from .config import CLOCKS, FALLBACK, LANDED, NMPC, V_MARGIN_CELL_V, Event, SupervisorConfig
