@@ -178,3 +178,51 @@ def test_fallback_throttle_untouched_without_limits_or_finite_numbers(late):
     xb[M.IP.start] = INF
     assert b.within_limits(xb, full, 3.355, 60.0) is full
     assert b.within_limits(x, full[:3], 3.355, 60.0).shape == (3,)  # not a command: as it is
+
+
+def test_plan_numbers_decide_as_the_general_path():
+    """StepKernels.plan's one call (ems_battery_check on the post call's voltages) and
+    BatteryCheck.limit on the general path's voltages start the same landings, with the same
+    numbers, on seeded random plans around the reserve and the trigger (the general path's
+    voltages computed only when the decision needs them)."""
+    from energympc.control.delay import DelayCompensator
+    from energympc.supervisor.kernels import StepKernels
+
+    P = load_params()
+    pv, C = M.param_vector(P), load_constraints()
+    lo, hi = np.asarray(C.u_lower, float), np.asarray(C.u_upper, float)
+    trim = np.clip(M.hover_trim(pv), lo, hi)
+    cfg = SupervisorConfig(battery_reserve_pct=30.0, v_min_cell_v=3.75)
+    b = BatteryCheck(P, cfg, trim, pv, lo[M.IDF])
+    comp = DelayCompensator(P)
+    comp.reset(trim)
+    k = StepKernels(cfg, comp, b, lo, hi)
+    rng = np.random.default_rng(5)
+    seen, asked = set(), []
+    for i in range(40):
+        x = np.zeros(M.NX)
+        x[M.IQ.start], x[M.IP.stop - 1] = 1.0, -2.0
+        x[M.ISOC] = rng.uniform(29.0, 60.0)
+        px = np.tile(x, (26, 1))
+        px[:, M.ISOC] = np.linspace(x[M.ISOC], x[M.ISOC] - rng.uniform(0.0, 2.0), 26)
+        pu = np.tile(trim, (25, 1))
+        pu[:, M.IDF] = rng.uniform(0.3, 1.0)
+        if i % 5 == 0:
+            px[3, M.ISOC + 1] = np.nan  # a non-finite plan node: its voltage left out
+        info = {"predicted_x": px, "predicted_t": 0.08 * np.arange(26), "predicted_u": pu}
+        landing = i % 7 == 0
+        nums = k.plan(x, info, trim, trim, landing)
+
+        def v_cell(x=x, info=info):
+            asked.append(1)
+            return b.cell_voltage_v(x, info, trim)
+
+        ref = b.limit(landing, x, info, v_cell)
+        assert nums.limit == ref[0]
+        if ref[0] != battery_c.NONE:
+            assert nums.soc_predicted_pct == ref[1]
+        if ref[0] == battery_c.V_MIN_CELL:
+            assert nums.v_cell_min_v == pytest.approx(ref[2], abs=1e-10)  # (other compiled code)
+        seen.add(ref[0])
+    assert seen == {battery_c.NONE, battery_c.SOC_RESERVE, battery_c.V_MIN_CELL}
+    assert 0 < len(asked) < 40  # not asked during a landing or after a reserve crossing
