@@ -110,12 +110,101 @@ static void chol_solve(const double *L, double *x, int n, int ld) { /* x <- (L L
   }
 }
 
+/* Products in axpy form. A dot product s += a[i + l lda] b[l] over l cannot be vectorised
+ * without reordering its sum (no reassociation in ISO C, no contraction); the same sums taken
+ * for several outputs at once, output i still summed over l in order from its own initial
+ * value, vectorise across the outputs (contiguous rows of a column-major block) with the same
+ * operations in the same order: the same roundings, bit for bit. Blocks of 4 rows (and 4
+ * columns) are held in local arrays indexed by constants, which the compiler keeps in
+ * registers. */
+static void axpy4(double *restrict y, const double *restrict a, double b) { /* y += a b */
+  y[0] += a[0] * b, y[1] += a[1] * b, y[2] += a[2] * b, y[3] += a[3] * b;
+}
+
+static void put4(double *restrict y, const double *restrict c) {
+  y[0] = c[0], y[1] = c[1], y[2] = c[2], y[3] = c[3];
+}
+
+/* y (m) += A x (A m x k, leading dimension la) */
+static void gemv_acc(double *restrict y, const double *restrict A, int la,
+                     const double *restrict x, int m, int k) {
+  int i = 0;
+  for (; i + 8 <= m; i += 8) {
+    double c[4] = {y[i], y[i + 1], y[i + 2], y[i + 3]};
+    double e[4] = {y[i + 4], y[i + 5], y[i + 6], y[i + 7]};
+    for (int l = 0; l < k; ++l) axpy4(c, A + i + l * la, x[l]), axpy4(e, A + i + 4 + l * la, x[l]);
+    put4(y + i, c), put4(y + i + 4, e);
+  }
+  for (; i + 4 <= m; i += 4) {
+    double c[4] = {y[i], y[i + 1], y[i + 2], y[i + 3]};
+    for (int l = 0; l < k; ++l) axpy4(c, A + i + l * la, x[l]);
+    put4(y + i, c);
+  }
+  for (; i < m; ++i) {
+    double s = y[i];
+    for (int l = 0; l < k; ++l) s += A[i + l * la] * x[l];
+    y[i] = s;
+  }
+}
+
+/* one 4 x 4 tile of C (leading dimension lc) += A B, A 4 x k (la), B k x 4 (lb). (The loop
+ * walks B's columns by pointer: counted over l, GCC -O2 also vectorises across l, in order
+ * but through shuffles, at twice the instructions.) */
+static void gemm_tile(double *restrict c, int lc, const double *restrict a, int la,
+                      const double *restrict b, int lb, int k) {
+  const double *b0 = b, *b1 = b + lb, *b2 = b + 2 * lb, *b3 = b + 3 * lb, *end = b + k;
+  double *c1 = c + lc, *c2 = c + 2 * lc, *c3 = c + 3 * lc;
+  double x0[4] = {c[0], c[1], c[2], c[3]}, x1[4] = {c1[0], c1[1], c1[2], c1[3]};
+  double x2[4] = {c2[0], c2[1], c2[2], c2[3]}, x3[4] = {c3[0], c3[1], c3[2], c3[3]};
+  for (; b0 != end; ++b0, ++b1, ++b2, ++b3, a += la)
+    axpy4(x0, a, *b0), axpy4(x1, a, *b1), axpy4(x2, a, *b2), axpy4(x3, a, *b3);
+  put4(c, x0), put4(c1, x1), put4(c2, x2), put4(c3, x3);
+}
+
+/* C (m x n, leading dimension lc) += A B, A m x k (la), B k x n (lb); upper: the 4 x 4 tiles
+ * on and above the diagonal only (a diagonal tile's entries below it are computed too) */
+static void gemm_acc(double *restrict C, int lc, const double *restrict A, int la,
+                     const double *restrict B, int lb, int m, int n, int k, int upper) {
+  for (int j0 = 0; j0 < n; j0 += 4)
+    for (int i0 = 0; i0 < m && (!upper || i0 <= j0); i0 += 4) {
+      double *c = C + i0 + j0 * lc;
+      const double *a = A + i0, *b = B + j0 * lb;
+      if (i0 + 4 <= m && j0 + 4 <= n) {
+        gemm_tile(c, lc, a, la, b, lb, k);
+        continue;
+      }
+      for (int j = 0; j < 4 && j0 + j < n; ++j) /* an edge tile: the plain dot products */
+        for (int i = 0; i < 4 && i0 + i < m; ++i) {
+          double s = c[i + j * lc];
+          for (int l = 0; l < k; ++l) s += a[i + l * la] * b[l + j * lb];
+          c[i + j * lc] = s;
+        }
+    }
+}
+
+/* y -= a x (NX entries) */
+static void row_axmy(double *restrict y, double a, const double *restrict x) {
+  for (int j = 0; j < NX; ++j) y[j] -= a * x[j];
+}
+
+/* whether v[0..n) is finite: v * 0 is 0 when v is finite, NaN when v is infinite or NaN, and
+ * a sum of zeros is zero; four partial sums (their order does not matter here), no early
+ * exit (the data are finite), so that the compiler vectorises the scan */
+static int r_finite(const double *v, size_t n) {
+  double z[4] = {0.0, 0.0, 0.0, 0.0};
+  size_t i = 0;
+  for (; i + 4 <= n; i += 4)
+    z[0] += v[i] * 0.0, z[1] += v[i + 1] * 0.0, z[2] += v[i + 2] * 0.0, z[3] += v[i + 3] * 0.0;
+  for (; i < n; ++i) z[0] += v[i] * 0.0;
+  return z[0] + z[1] + z[2] + z[3] == 0.0;
+}
+
 /* ---- Riccati factorisation with the inputs fixed where act != 0 ------------------------------ */
 /* (A' and B' are kept, At and Bt: A' x read as At x is a matrix-vector product the compiler
  * vectorises across rows; the same products, summed in the same order, the same rounding) */
 static int factorize(RMem *m, const int *act) {
   const emsr_data *d = m->d;
-  double PA[NX * NX], PB[NX * NU], Mt[NU * NU], Kr[NU][NX], Nt[NX * NU];
+  double PA[NX * NX], PB[NX * NU], Mt[NU * NU], Kr[NU * NX], Nt[NX * NU], S[NX * NX];
   for (int i = 0; i < NX * NX; ++i) m->P[NN][i] = d->HN[i];
   for (int i = 0; i < NX; ++i) m->P[NN][i + i * NX] += m->reg;
   for (int k = NN - 1; k >= 0; --k) {
@@ -127,36 +216,23 @@ static int factorize(RMem *m, const int *act) {
       for (int i = 0; i < NX; ++i) At[i + j * NX] = A[j + i * NX];
       for (int i = 0; i < NU; ++i) Bt[i + j * NU] = B[j + i * NX];
     }
-    for (int j = 0; j < NX; ++j)
-      for (int i = 0; i < NX; ++i) {
-        double s = 0;
-        for (int l = 0; l < NX; ++l) s += Pn[i + l * NX] * A[l + j * NX];
-        PA[i + j * NX] = s;
-      }
+    /* PA = P_{k+1} A, PB = P_{k+1} B; M = H_uu + B' PB (+ reg), N = H_ux + B' PA and the
+     * upper triangle of P_k = H_xx + A' PA (each entry: its H entry, then the sum over l) */
+    for (int i = 0; i < NX * NX; ++i) PA[i] = 0.0;
+    for (int i = 0; i < NX * NU; ++i) PB[i] = 0.0;
+    gemm_acc(PA, NX, Pn, NX, A, NX, NX, NX, NX, 0);
+    gemm_acc(PB, NX, Pn, NX, B, NX, NX, NU, NX, 0);
     for (int j = 0; j < NU; ++j)
-      for (int i = 0; i < NX; ++i) {
-        double s = 0;
-        for (int l = 0; l < NX; ++l) s += Pn[i + l * NX] * B[l + j * NX];
-        PB[i + j * NX] = s;
-      }
+      for (int i = 0; i < NU; ++i) Mk[i + j * NU] = H[(NX + i) + (NX + j) * NZ];
+    gemm_acc(Mk, NU, Bt, NU, PB, NX, NU, NU, NX, 0);
     for (int j = 0; j < NU; ++j)
-      for (int i = 0; i < NU; ++i) {
-        double s = H[(NX + i) + (NX + j) * NZ];
-        for (int l = 0; l < NX; ++l) s += Bt[i + l * NU] * PB[l + j * NX];
-        Mk[i + j * NU] = s + (i == j ? m->reg : 0.0);
-      }
+      for (int i = 0; i < NU; ++i) Mk[i + j * NU] += i == j ? m->reg : 0.0;
     for (int j = 0; j < NX; ++j)
-      for (int i = 0; i < NU; ++i) {
-        double s = H[(NX + i) + j * NZ];
-        for (int l = 0; l < NX; ++l) s += Bt[i + l * NU] * PA[l + j * NX];
-        Nk[i + j * NU] = s;
-      }
+      for (int i = 0; i < NU; ++i) Nk[i + j * NU] = H[(NX + i) + j * NZ];
+    gemm_acc(Nk, NU, Bt, NU, PA, NX, NU, NX, NX, 0);
     for (int j = 0; j < NX; ++j)
-      for (int i = 0; i <= j; ++i) {
-        double s = H[i + j * NZ];
-        for (int l = 0; l < NX; ++l) s += At[i + l * NX] * PA[l + j * NX];
-        Pk[i + j * NX] = s;
-      }
+      for (int i = 0; i < NX; ++i) Pk[i + j * NX] = H[i + j * NZ];
+    gemm_acc(Pk, NX, At, NX, PA, NX, NX, NX, NX, 1);
     memcpy(Mt, Mk, sizeof(Mt));
     const int *ak = act + k * NU;
     for (int i = 0; i < NU; ++i)
@@ -167,47 +243,38 @@ static int factorize(RMem *m, const int *act) {
     memset(m->L[k], 0, sizeof(m->L[k]));
     if (chol(m->L[k], Mt, NU, NU)) return 1;
     /* K = M^{-1} N (the fixed inputs' rows of N zero): chol_solve's operations on the NX
-     * columns at once (row-major Kr, contiguous across the columns) */
+     * columns at once (row-major Kr, contiguous across the columns; its rows are K', as
+     * solve_vec reads it, beside N') */
     const double *Lk = m->L[k];
+    double *Ntk = m->NKt[k], *Ktk = m->NKt[k] + NX * NU;
+    for (int l = 0; l < NU; ++l)
+      for (int j = 0; j < NX; ++j) Ntk[j + l * NX] = Nk[l + j * NU];
     for (int i = 0; i < NU; ++i)
-      for (int j = 0; j < NX; ++j) Kr[i][j] = ak[i] ? 0.0 : Nk[i + j * NU];
+      for (int j = 0; j < NX; ++j) Kr[i * NX + j] = ak[i] ? 0.0 : Ntk[j + i * NX];
     for (int i = 0; i < NU; ++i) {
-      for (int l = 0; l < i; ++l)
-        for (int j = 0; j < NX; ++j) Kr[i][j] -= Lk[i + l * NU] * Kr[l][j];
-      for (int j = 0; j < NX; ++j) Kr[i][j] /= Lk[i + i * NU];
+      for (int l = 0; l < i; ++l) row_axmy(Kr + i * NX, Lk[i + l * NU], Kr + l * NX);
+      for (int j = 0; j < NX; ++j) Kr[i * NX + j] /= Lk[i + i * NU];
     }
     for (int i = NU - 1; i >= 0; --i) {
-      for (int l = i + 1; l < NU; ++l)
-        for (int j = 0; j < NX; ++j) Kr[i][j] -= Lk[l + i * NU] * Kr[l][j];
-      for (int j = 0; j < NX; ++j) Kr[i][j] /= Lk[i + i * NU];
+      for (int l = i + 1; l < NU; ++l) row_axmy(Kr + i * NX, Lk[l + i * NU], Kr + l * NX);
+      for (int j = 0; j < NX; ++j) Kr[i * NX + j] /= Lk[i + i * NU];
     }
+    memcpy(Ktk, Kr, sizeof(Kr));
     for (int j = 0; j < NX; ++j)
-      for (int i = 0; i < NU; ++i) Kk[i + j * NU] = Kr[i][j];
-    for (int l = 0; l < NU; ++l) /* N' and K' for solve_vec */
-      for (int j = 0; j < NX; ++j) {
-        m->NKt[k][j + l * NX] = Nk[l + j * NU];
-        m->NKt[k][NX * NU + j + l * NX] = Kr[l][j];
-      }
-    /* P -= N' K over the free inputs (Nt: N' with the fixed inputs' columns zero), upper
-     * triangle, mirrored */
+      for (int i = 0; i < NU; ++i) Kk[i + j * NU] = Kr[i * NX + j];
+    /* P -= N' K over the free inputs (Nt: N' with the fixed inputs' columns zero; K's rows of
+     * the fixed inputs are zero), upper triangle, mirrored */
     for (int l = 0; l < NU; ++l)
-      for (int i = 0; i < NX; ++i) Nt[i + l * NX] = ak[l] ? 0.0 : Nk[l + i * NU];
-    for (int j = 0; j < NX; ++j) {
-      double S[NX];
+      for (int i = 0; i < NX; ++i) Nt[i + l * NX] = ak[l] ? 0.0 : Ntk[i + l * NX];
+    for (int i = 0; i < NX * NX; ++i) S[i] = 0.0;
+    gemm_acc(S, NX, Nt, NX, Kk, NU, NX, NX, NU, 1);
+    for (int j = 0; j < NX; ++j)
       for (int i = 0; i <= j; ++i) {
-        double s = 0;
-        for (int l = 0; l < NU; ++l) s += Nt[i + l * NX] * Kr[l][j];
-        S[i] = s;
-      }
-      for (int i = 0; i <= j; ++i) {
-        Pk[i + j * NX] -= S[i];
+        Pk[i + j * NX] -= S[i + j * NX];
         Pk[j + i * NX] = Pk[i + j * NX];
       }
-    }
     for (int i = 0; i < NX; ++i) Pk[i + i * NX] += m->reg;
-    int bad = 0;
-    for (int i = 0; i < NX * NX; ++i) bad |= !(fabs(Pk[i]) <= DBL_MAX);
-    if (bad) return 1;
+    if (!r_finite(Pk, NX * NX)) return 1;
   }
   return 0;
 }
@@ -219,21 +286,14 @@ static void solve_vec(RMem *m, const int *act, int affine, double (*dx)[NX], dou
   memcpy(m->p[NN], m->gqN, sizeof(double) * NX);
   for (int k = NN - 1; k >= 0; --k) {
     const double *At = m->At[k], *Bt = m->Bt[k], *Pn = m->P[k + 1];
-    const double *pn = m->p[k + 1], *Mk = m->M[k], *Nt = m->NKt[k], *Kt = m->NKt[k] + NX * NU;
+    const double *Mk = m->M[k], *Nt = m->NKt[k], *Kt = m->NKt[k] + NX * NU;
     const int *ak = act + k * NU;
     double t[NX], mm[NU], mt[NU], *kf = m->kff[k];
-    for (int i = 0; i < NX; ++i) {
-      double s = pn[i];
-      if (affine)
-        for (int l = 0; l < NX; ++l) s += Pn[i + l * NX] * d->b[k * NX + l];
-      t[i] = s;
-    }
-    for (int i = 0; i < NU; ++i) {
-      double s = m->gq[k][NX + i];
-      for (int l = 0; l < NX; ++l) s += Bt[i + l * NU] * t[l];
-      mm[i] = s;
-      m->m[k][i] = s;
-    }
+    memcpy(t, m->p[k + 1], sizeof(t)); /* t = p_{k+1} + P_{k+1} b */
+    if (affine) gemv_acc(t, Pn, NX, d->b + k * NX, NX, NX);
+    memcpy(mm, m->gq[k] + NX, sizeof(mm)); /* mm = g_u + B' t */
+    gemv_acc(mm, Bt, NU, t, NU, NX);
+    memcpy(m->m[k], mm, sizeof(mm));
     for (int i = 0; i < NU; ++i) {
       if (ak[i]) {
         mt[i] = affine ? -m->fv[k][i] : 0.0;
@@ -247,33 +307,28 @@ static void solve_vec(RMem *m, const int *act, int affine, double (*dx)[NX], dou
     }
     memcpy(kf, mt, sizeof(mt));
     chol_solve(m->L[k], kf, NU, NU);
-    double Mk_m[NU];
-    for (int i = 0; i < NU; ++i) {
-      double s = -mm[i];
-      for (int l = 0; l < NU; ++l) s += Mk[i + l * NU] * kf[l];
-      Mk_m[i] = s;
-    }
-    for (int j = 0; j < NX; ++j) {
-      double s = m->gq[k][j];
-      for (int l = 0; l < NX; ++l) s += At[j + l * NX] * t[l];
-      for (int l = 0; l < NU; ++l) s += -Nt[j + l * NX] * kf[l] + Kt[j + l * NX] * Mk_m[l];
-      m->p[k][j] = s;
-    }
+    double Mk_m[NU], pk[NX];
+    for (int i = 0; i < NU; ++i) Mk_m[i] = -mm[i];
+    gemv_acc(Mk_m, Mk, NU, kf, NU, NU);
+    /* p_k = g_x + A' t + sum_l (-N' kf + K' Mk_m)_l, the two terms of each l added first */
+    memcpy(pk, m->gq[k], sizeof(pk));
+    gemv_acc(pk, At, NX, t, NX, NX);
+    for (int l = 0; l < NU; ++l)
+      for (int j = 0; j < NX; ++j) pk[j] += -Nt[j + l * NX] * kf[l] + Kt[j + l * NX] * Mk_m[l];
+    memcpy(m->p[k], pk, sizeof(pk));
   }
   for (int i = 0; i < NX; ++i) dx[0][i] = affine ? d->x0[i] : 0.0;
   for (int k = 0; k < NN; ++k) {
-    const double *A = d->A + k * NX * NX, *B = d->B + k * NX * NU, *Kk = m->K[k];
-    for (int i = 0; i < NU; ++i) {
-      double s = -m->kff[k][i];
-      for (int l = 0; l < NX; ++l) s -= Kk[i + l * NU] * dx[k][l];
-      du[k][i] = s;
-    }
-    for (int i = 0; i < NX; ++i) {
-      double s = affine ? d->b[k * NX + i] : 0.0;
-      for (int l = 0; l < NX; ++l) s += A[i + l * NX] * dx[k][l];
-      for (int l = 0; l < NU; ++l) s += B[i + l * NX] * du[k][l];
-      dx[k + 1][i] = s;
-    }
+    const double *A = d->A + k * NX * NX, *B = d->B + k * NX * NU;
+    /* du = -kff - K dx, as -kff + K (-dx): the same operations (a - b is a + (-b), and
+     * (-a) b is -(a b), exactly) */
+    double ndx[NX];
+    for (int l = 0; l < NX; ++l) ndx[l] = -dx[k][l];
+    for (int i = 0; i < NU; ++i) du[k][i] = -m->kff[k][i];
+    gemv_acc(du[k], m->K[k], NU, ndx, NU, NX);
+    for (int i = 0; i < NX; ++i) dx[k + 1][i] = affine ? d->b[k * NX + i] : 0.0;
+    gemv_acc(dx[k + 1], A, NX, dx[k], NX, NX);
+    gemv_acc(dx[k + 1], B, NX, du[k], NX, NU);
   }
 }
 
@@ -597,12 +652,6 @@ static double objective(const RMem *m, const emsr_sol *s) {
   for (int j = 0; j < NC; ++j)
     if (s->slack[j] > 0) J += m->l1[j] * s->slack[j] + 0.5 * m->l2[j] * s->slack[j] * s->slack[j];
   return J;
-}
-
-static int r_finite(const double *v, size_t n) {
-  int bad = 0; /* (no early exit: the compiler vectorises the scan; the data are finite) */
-  for (size_t i = 0; i < n; ++i) bad |= !(fabs(v[i]) <= DBL_MAX);
-  return !bad;
 }
 
 static int data_finite(const emsr_data *d) {
