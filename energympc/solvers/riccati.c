@@ -125,24 +125,36 @@ static void put4(double *restrict y, const double *restrict c) {
   y[0] = c[0], y[1] = c[1], y[2] = c[2], y[3] = c[3];
 }
 
-/* y (m) += A x (A m x k, leading dimension la) */
+/* y (m) += A x (A m x k, leading dimension la), 16 (or 4) rows at a time. sparse: without the
+ * terms of the x_l == 0, for a finite A and a y that is not -0 (one started at +0): the same
+ * bits as the full sum, since such a term is A_il 0 = +-0, and adding +-0 changes no sum that
+ * is not -0 (nor is any sum of such -0: x + y is -0 only when both are). */
 static void gemv_acc(double *restrict y, const double *restrict A, int la,
-                     const double *restrict x, int m, int k) {
+                     const double *restrict x, int m, int k, int sparse) {
   int i = 0;
-  for (; i + 8 <= m; i += 8) {
-    double c[4] = {y[i], y[i + 1], y[i + 2], y[i + 3]};
-    double e[4] = {y[i + 4], y[i + 5], y[i + 6], y[i + 7]};
-    for (int l = 0; l < k; ++l) axpy4(c, A + i + l * la, x[l]), axpy4(e, A + i + 4 + l * la, x[l]);
-    put4(y + i, c), put4(y + i + 4, e);
+  for (; i + 16 <= m; i += 16) {
+    double c0[4] = {y[i], y[i + 1], y[i + 2], y[i + 3]};
+    double c1[4] = {y[i + 4], y[i + 5], y[i + 6], y[i + 7]};
+    double c2[4] = {y[i + 8], y[i + 9], y[i + 10], y[i + 11]};
+    double c3[4] = {y[i + 12], y[i + 13], y[i + 14], y[i + 15]};
+    for (int l = 0; l < k; ++l)
+      if (!sparse || x[l] != 0) {
+        const double *a = A + i + l * la;
+        axpy4(c0, a, x[l]), axpy4(c1, a + 4, x[l]), axpy4(c2, a + 8, x[l]);
+        axpy4(c3, a + 12, x[l]);
+      }
+    put4(y + i, c0), put4(y + i + 4, c1), put4(y + i + 8, c2), put4(y + i + 12, c3);
   }
   for (; i + 4 <= m; i += 4) {
     double c[4] = {y[i], y[i + 1], y[i + 2], y[i + 3]};
-    for (int l = 0; l < k; ++l) axpy4(c, A + i + l * la, x[l]);
+    for (int l = 0; l < k; ++l)
+      if (!sparse || x[l] != 0) axpy4(c, A + i + l * la, x[l]);
     put4(y + i, c);
   }
   for (; i < m; ++i) {
     double s = y[i];
-    for (int l = 0; l < k; ++l) s += A[i + l * la] * x[l];
+    for (int l = 0; l < k; ++l)
+      if (!sparse || x[l] != 0) s += A[i + l * la] * x[l];
     y[i] = s;
   }
 }
@@ -182,6 +194,12 @@ static void gemm_acc(double *restrict C, int lc, const double *restrict A, int l
     }
 }
 
+/* T (n x m, leading dimension n) = M' for M m x n (leading dimension m) */
+static void transpose(double *restrict T, const double *restrict M, int m, int n) {
+  for (int j = 0; j < n; ++j)
+    for (int i = 0; i < m; ++i) T[j + i * n] = M[i + j * m];
+}
+
 /* y -= a x (NX entries) */
 static void row_axmy(double *restrict y, double a, const double *restrict x) {
   for (int j = 0; j < NX; ++j) y[j] -= a * x[j];
@@ -207,31 +225,30 @@ static int factorize(RMem *m, const int *act) {
   double PA[NX * NX], PB[NX * NU], Mt[NU * NU], Kr[NU * NX], Nt[NX * NU], S[NX * NX];
   for (int i = 0; i < NX * NX; ++i) m->P[NN][i] = d->HN[i];
   for (int i = 0; i < NX; ++i) m->P[NN][i + i * NX] += m->reg;
+  /* (P_k, k < N, checked below. A P_N that is not finite, its diagonal through reg, made every
+   * entry of P_{N-1} infinite or NaN before: the same verdict) */
+  if (!r_finite(m->P[NN], NX * NX)) return 1;
   for (int k = NN - 1; k >= 0; --k) {
     const double *A = d->A + k * NX * NX, *B = d->B + k * NX * NU, *H = d->H + k * NZ * NZ;
     const double *Pn = m->P[k + 1];
     double *Pk = m->P[k], *Mk = m->M[k], *Nk = m->Nx[k], *Kk = m->K[k];
     double *At = m->At[k], *Bt = m->Bt[k];
-    for (int j = 0; j < NX; ++j) {
-      for (int i = 0; i < NX; ++i) At[i + j * NX] = A[j + i * NX];
-      for (int i = 0; i < NU; ++i) Bt[i + j * NU] = B[j + i * NX];
-    }
+    transpose(At, A, NX, NX);
+    transpose(Bt, B, NX, NU);
     /* PA = P_{k+1} A, PB = P_{k+1} B; M = H_uu + B' PB (+ reg), N = H_ux + B' PA and the
      * upper triangle of P_k = H_xx + A' PA (each entry: its H entry, then the sum over l) */
+    /* (column by column, without the zeros of A and B: the model's structure; P_{k+1} finite) */
     for (int i = 0; i < NX * NX; ++i) PA[i] = 0.0;
     for (int i = 0; i < NX * NU; ++i) PB[i] = 0.0;
-    gemm_acc(PA, NX, Pn, NX, A, NX, NX, NX, NX, 0);
-    gemm_acc(PB, NX, Pn, NX, B, NX, NX, NU, NX, 0);
-    for (int j = 0; j < NU; ++j)
-      for (int i = 0; i < NU; ++i) Mk[i + j * NU] = H[(NX + i) + (NX + j) * NZ];
+    for (int j = 0; j < NX; ++j) gemv_acc(PA + j * NX, Pn, NX, A + j * NX, NX, NX, 1);
+    for (int j = 0; j < NU; ++j) gemv_acc(PB + j * NX, Pn, NX, B + j * NX, NX, NX, 1);
+    for (int j = 0; j < NU; ++j) memcpy(Mk + j * NU, H + NX + (NX + j) * NZ, sizeof(double) * NU);
     gemm_acc(Mk, NU, Bt, NU, PB, NX, NU, NU, NX, 0);
     for (int j = 0; j < NU; ++j)
       for (int i = 0; i < NU; ++i) Mk[i + j * NU] += i == j ? m->reg : 0.0;
-    for (int j = 0; j < NX; ++j)
-      for (int i = 0; i < NU; ++i) Nk[i + j * NU] = H[(NX + i) + j * NZ];
+    for (int j = 0; j < NX; ++j) memcpy(Nk + j * NU, H + NX + j * NZ, sizeof(double) * NU);
     gemm_acc(Nk, NU, Bt, NU, PA, NX, NU, NX, NX, 0);
-    for (int j = 0; j < NX; ++j)
-      for (int i = 0; i < NX; ++i) Pk[i + j * NX] = H[i + j * NZ];
+    for (int j = 0; j < NX; ++j) memcpy(Pk + j * NX, H + j * NZ, sizeof(double) * NX);
     gemm_acc(Pk, NX, At, NX, PA, NX, NX, NX, NX, 1);
     memcpy(Mt, Mk, sizeof(Mt));
     const int *ak = act + k * NU;
@@ -247,10 +264,14 @@ static int factorize(RMem *m, const int *act) {
      * solve_vec reads it, beside N') */
     const double *Lk = m->L[k];
     double *Ntk = m->NKt[k], *Ktk = m->NKt[k] + NX * NU;
-    for (int l = 0; l < NU; ++l)
-      for (int j = 0; j < NX; ++j) Ntk[j + l * NX] = Nk[l + j * NU];
-    for (int i = 0; i < NU; ++i)
-      for (int j = 0; j < NX; ++j) Kr[i * NX + j] = ak[i] ? 0.0 : Ntk[j + i * NX];
+    transpose(Ntk, Nk, NU, NX);
+    for (int l = 0; l < NU; ++l) {
+      if (ak[l]) /* Nt: N' with the fixed inputs' columns zero, for P below */
+        for (int j = 0; j < NX; ++j) Nt[j + l * NX] = 0.0;
+      else
+        memcpy(Nt + l * NX, Ntk + l * NX, sizeof(double) * NX);
+    }
+    memcpy(Kr, Nt, sizeof(Kr));
     for (int i = 0; i < NU; ++i) {
       for (int l = 0; l < i; ++l) row_axmy(Kr + i * NX, Lk[i + l * NU], Kr + l * NX);
       for (int j = 0; j < NX; ++j) Kr[i * NX + j] /= Lk[i + i * NU];
@@ -260,19 +281,14 @@ static int factorize(RMem *m, const int *act) {
       for (int j = 0; j < NX; ++j) Kr[i * NX + j] /= Lk[i + i * NU];
     }
     memcpy(Ktk, Kr, sizeof(Kr));
-    for (int j = 0; j < NX; ++j)
-      for (int i = 0; i < NU; ++i) Kk[i + j * NU] = Kr[i * NX + j];
-    /* P -= N' K over the free inputs (Nt: N' with the fixed inputs' columns zero; K's rows of
-     * the fixed inputs are zero), upper triangle, mirrored */
-    for (int l = 0; l < NU; ++l)
-      for (int i = 0; i < NX; ++i) Nt[i + l * NX] = ak[l] ? 0.0 : Ntk[i + l * NX];
+    transpose(Kk, Kr, NX, NU);
+    /* P -= N' K over the free inputs (K's rows of the fixed inputs are zero), upper triangle
+     * (the lower one, whatever it holds, subtracted too: overwritten by the mirror) */
     for (int i = 0; i < NX * NX; ++i) S[i] = 0.0;
     gemm_acc(S, NX, Nt, NX, Kk, NU, NX, NX, NU, 1);
+    for (int i = 0; i < NX * NX; ++i) Pk[i] -= S[i];
     for (int j = 0; j < NX; ++j)
-      for (int i = 0; i <= j; ++i) {
-        Pk[i + j * NX] -= S[i + j * NX];
-        Pk[j + i * NX] = Pk[i + j * NX];
-      }
+      for (int i = 0; i < j; ++i) Pk[j + i * NX] = Pk[i + j * NX];
     for (int i = 0; i < NX; ++i) Pk[i + i * NX] += m->reg;
     if (!r_finite(Pk, NX * NX)) return 1;
   }
@@ -290,9 +306,9 @@ static void solve_vec(RMem *m, const int *act, int affine, double (*dx)[NX], dou
     const int *ak = act + k * NU;
     double t[NX], mm[NU], mt[NU], *kf = m->kff[k];
     memcpy(t, m->p[k + 1], sizeof(t)); /* t = p_{k+1} + P_{k+1} b */
-    if (affine) gemv_acc(t, Pn, NX, d->b + k * NX, NX, NX);
+    if (affine) gemv_acc(t, Pn, NX, d->b + k * NX, NX, NX, 0);
     memcpy(mm, m->gq[k] + NX, sizeof(mm)); /* mm = g_u + B' t */
-    gemv_acc(mm, Bt, NU, t, NU, NX);
+    gemv_acc(mm, Bt, NU, t, NU, NX, 0);
     memcpy(m->m[k], mm, sizeof(mm));
     for (int i = 0; i < NU; ++i) {
       if (ak[i]) {
@@ -309,10 +325,10 @@ static void solve_vec(RMem *m, const int *act, int affine, double (*dx)[NX], dou
     chol_solve(m->L[k], kf, NU, NU);
     double Mk_m[NU], pk[NX];
     for (int i = 0; i < NU; ++i) Mk_m[i] = -mm[i];
-    gemv_acc(Mk_m, Mk, NU, kf, NU, NU);
+    gemv_acc(Mk_m, Mk, NU, kf, NU, NU, 0);
     /* p_k = g_x + A' t + sum_l (-N' kf + K' Mk_m)_l, the two terms of each l added first */
     memcpy(pk, m->gq[k], sizeof(pk));
-    gemv_acc(pk, At, NX, t, NX, NX);
+    gemv_acc(pk, At, NX, t, NX, NX, 0);
     for (int l = 0; l < NU; ++l)
       for (int j = 0; j < NX; ++j) pk[j] += -Nt[j + l * NX] * kf[l] + Kt[j + l * NX] * Mk_m[l];
     memcpy(m->p[k], pk, sizeof(pk));
@@ -325,10 +341,10 @@ static void solve_vec(RMem *m, const int *act, int affine, double (*dx)[NX], dou
     double ndx[NX];
     for (int l = 0; l < NX; ++l) ndx[l] = -dx[k][l];
     for (int i = 0; i < NU; ++i) du[k][i] = -m->kff[k][i];
-    gemv_acc(du[k], m->K[k], NU, ndx, NU, NX);
+    gemv_acc(du[k], m->K[k], NU, ndx, NU, NX, 0);
     for (int i = 0; i < NX; ++i) dx[k + 1][i] = affine ? d->b[k * NX + i] : 0.0;
-    gemv_acc(dx[k + 1], A, NX, dx[k], NX, NX);
-    gemv_acc(dx[k + 1], B, NX, du[k], NX, NU);
+    gemv_acc(dx[k + 1], A, NX, dx[k], NX, NX, 0);
+    gemv_acc(dx[k + 1], B, NX, du[k], NX, NU, 0);
   }
 }
 
@@ -843,13 +859,11 @@ int emsr_solve(void *mem, const emsr_data *d, const emsr_opts *o, emsr_sol *s, d
     nact += s->lam[j] > 0;
   }
   double lmax = 0;
-  for (int k = 1; k <= NN; ++k)
-    for (int i = 0; i < NX; ++i) {
-      double t = m->p[k][i];
-      for (int l = 0; l < NX; ++l) t += m->P[k][i + l * NX] * m->dx[k][l];
-      m->lamd[k - 1][i] = t;
-      lmax = fabs(t) > lmax ? fabs(t) : lmax;
-    }
+  for (int k = 1; k <= NN; ++k) {
+    memcpy(m->lamd[k - 1], m->p[k], sizeof(m->lamd[k - 1]));
+    gemv_acc(m->lamd[k - 1], m->P[k], NX, m->dx[k], NX, NX, 0);
+    for (int i = 0; i < NX; ++i) lmax = fabs(m->lamd[k - 1][i]) > lmax ? fabs(m->lamd[k - 1][i]) : lmax;
+  }
   info[0] = outer, info[1] = dual, info[2] = nact, info[3] = lmax;
   info[4] = objective(m, s), info[5] = smax;
   return EMSR_OK;
