@@ -137,9 +137,9 @@ static void gemv_acc(double *restrict y, const double *restrict A, int la,
     double c1[4] = {y[i + 4], y[i + 5], y[i + 6], y[i + 7]};
     double c2[4] = {y[i + 8], y[i + 9], y[i + 10], y[i + 11]};
     double c3[4] = {y[i + 12], y[i + 13], y[i + 14], y[i + 15]};
-    for (int l = 0; l < k; ++l)
+    const double *a = A + i;
+    for (int l = 0; l < k; ++l, a += la)
       if (!sparse || x[l] != 0) {
-        const double *a = A + i + l * la;
         axpy4(c0, a, x[l]), axpy4(c1, a + 4, x[l]), axpy4(c2, a + 8, x[l]);
         axpy4(c3, a + 12, x[l]);
       }
@@ -147,8 +147,9 @@ static void gemv_acc(double *restrict y, const double *restrict A, int la,
   }
   for (; i + 4 <= m; i += 4) {
     double c[4] = {y[i], y[i + 1], y[i + 2], y[i + 3]};
-    for (int l = 0; l < k; ++l)
-      if (!sparse || x[l] != 0) axpy4(c, A + i + l * la, x[l]);
+    const double *a = A + i;
+    for (int l = 0; l < k; ++l, a += la)
+      if (!sparse || x[l] != 0) axpy4(c, a, x[l]);
     put4(y + i, c);
   }
   for (; i < m; ++i) {
@@ -206,15 +207,14 @@ static void row_axmy(double *restrict y, double a, const double *restrict x) {
 }
 
 /* whether v[0..n) is finite: v * 0 is 0 when v is finite, NaN when v is infinite or NaN, and
- * a sum of zeros is zero; four partial sums (their order does not matter here), no early
+ * a sum of zeros is zero; eight partial sums (their order does not matter here), no early
  * exit (the data are finite), so that the compiler vectorises the scan */
 static int r_finite(const double *v, size_t n) {
-  double z[4] = {0.0, 0.0, 0.0, 0.0};
+  double z0[4] = {0.0, 0.0, 0.0, 0.0}, z1[4] = {0.0, 0.0, 0.0, 0.0};
   size_t i = 0;
-  for (; i + 4 <= n; i += 4)
-    z[0] += v[i] * 0.0, z[1] += v[i + 1] * 0.0, z[2] += v[i + 2] * 0.0, z[3] += v[i + 3] * 0.0;
-  for (; i < n; ++i) z[0] += v[i] * 0.0;
-  return z[0] + z[1] + z[2] + z[3] == 0.0;
+  for (; i + 8 <= n; i += 8) axpy4(z0, v + i, 0.0), axpy4(z1, v + i + 4, 0.0);
+  for (; i < n; ++i) z0[0] += v[i] * 0.0;
+  return z0[0] + z0[1] + z0[2] + z0[3] + z1[0] + z1[1] + z1[2] + z1[3] == 0.0;
 }
 
 /* ---- Riccati factorisation with the inputs fixed where act != 0 ------------------------------ */
@@ -714,22 +714,25 @@ static int pass(RMem *m, emsr_sol *s, const emsr_opts *o, int *dual) {
   return EMSR_OK;
 }
 
-/* multiplier of the input bounds -(grad of the reduced cost) at the last pass (k, i) */
-static double input_mu(const RMem *m, int k, int i) {
-  const double *Mk = m->M[k], *Nk = m->Nx[k];
-  double mu = -m->m[k][i];
-  for (int l = 0; l < NU; ++l) mu -= Mk[i + l * NU] * m->du[k][l];
-  for (int l = 0; l < NX; ++l) mu -= Nk[i + l * NU] * m->dx[k][l];
-  return mu;
+/* multipliers of stage k's input bounds -(grad of the reduced cost) at the last pass,
+ * mu = -m - M du - N dx, as -m + M (-du) + N (-dx): the same operations (see solve_vec) */
+static void input_mu(const RMem *m, int k, double *mu) {
+  double ndu[NU], ndx[NX];
+  for (int l = 0; l < NU; ++l) mu[l] = -m->m[k][l], ndu[l] = -m->du[k][l];
+  for (int l = 0; l < NX; ++l) ndx[l] = -m->dx[k][l];
+  gemv_acc(mu, m->M[k], NU, ndu, NU, NU, 0);
+  gemv_acc(mu, m->Nx[k], NU, ndx, NU, NX, 0);
 }
 
 /* PDAS update of the input active set; the number of changes (0: settled) */
 static int pdas_update(RMem *m, emsr_sol *s, const emsr_opts *o) {
   const emsr_data *d = m->d;
   int changed = 0;
-  for (int k = 0; k < NN; ++k)
+  for (int k = 0; k < NN; ++k) {
+    double mus[NU];
+    input_mu(m, k, mus);
     for (int i = 0; i < NU; ++i) {
-      double mu = input_mu(m, k, i);
+      double mu = mus[i];
       int *a = s->act + k * NU + i;
       double lo = d->ulo[k * NU + i], hi = d->uhi[k * NU + i], u = m->du[k][i];
       double tl = o->tol * (1 + fabs(lo)), th = o->tol * (1 + fabs(hi));
@@ -744,22 +747,26 @@ static int pdas_update(RMem *m, emsr_sol *s, const emsr_opts *o) {
       changed += nw != *a;
       *a = nw;
     }
+  }
   return changed;
 }
 
 /* the input bounds as rows of the dual, started from the PDAS multipliers; all inputs free */
 static void input_rows(RMem *m, emsr_sol *s) {
   const emsr_data *d = m->d;
-  for (int k = 0; k < NN; ++k)
+  for (int k = 0; k < NN; ++k) {
+    double mus[NU];
+    input_mu(m, k, mus);
     for (int i = 0; i < NU; ++i) {
       int j = emsr_row_index(3, k, i, 0), *a = s->act + k * NU + i;
-      double lo = d->ulo[k * NU + i], hi = d->uhi[k * NU + i], mu = input_mu(m, k, i);
+      double lo = d->ulo[k * NU + i], hi = d->uhi[k * NU + i], mu = mus[i];
       m->present[j] = !absent(hi), m->beta[j] = hi;
       m->present[j + 1] = !absent(lo), m->beta[j + 1] = -lo;
       s->lam[j] = *a > 0 && mu < 0 ? -mu : 0.0;
       s->lam[j + 1] = *a < 0 && mu > 0 ? mu : 0.0;
       *a = 0;
     }
+  }
 }
 
 int emsr_solve(void *mem, const emsr_data *d, const emsr_opts *o, emsr_sol *s, double *info) {
