@@ -17,7 +17,6 @@
 #include "energympc_riccati.h"
 
 #include <math.h>
-#include <float.h>
 #include <string.h>
 
 #define NX EMS_NX
@@ -48,6 +47,7 @@ typedef struct {
   int entered[NC];          /* entries of each side in this dual solve (anti-cycling) */
   double G[NA * NA], Lg[NA * NA], rhs[NA], dl[NA];
   double lamd[NN][NX];
+  int fact_fixed[NN * NU], fact_valid; /* the inputs fixed in the last factorisation, if valid */
   double reg, hscale;
   const emsr_data *d;
 } RMem;
@@ -223,26 +223,40 @@ static int r_finite(const double *v, size_t n) {
 static int factorize(RMem *m, const int *act) {
   const emsr_data *d = m->d;
   double PA[NX * NX], PB[NX * NU], Mt[NU * NU], Kr[NU * NX], Nt[NX * NU], S[NX * NX];
-  for (int i = 0; i < NX * NX; ++i) m->P[NN][i] = d->HN[i];
-  for (int i = 0; i < NX; ++i) m->P[NN][i + i * NX] += m->reg;
-  /* (P_k, k < N, checked below. A P_N that is not finite, its diagonal through reg, made every
-   * entry of P_{N-1} infinite or NaN before: the same verdict) */
-  if (!r_finite(m->P[NN], NX * NX)) return 1;
-  for (int k = NN - 1; k >= 0; --k) {
+  /* the stages after the last one whose set of fixed inputs changed since the last
+   * factorisation of this solve are that factorisation's (the same data, the same operations:
+   * the same bits); only the stages up to it are taken again */
+  int top = NN - 1;
+  if (m->fact_valid) {
+    top = -1;
+    for (int i = 0; i < NN * NU; ++i)
+      if ((act[i] != 0) != m->fact_fixed[i]) top = i / NU;
+  }
+  for (int i = 0; i < NN * NU; ++i) m->fact_fixed[i] = act[i] != 0;
+  m->fact_valid = 0;
+  if (top == NN - 1) {
+    for (int i = 0; i < NX * NX; ++i) m->P[NN][i] = d->HN[i];
+    for (int i = 0; i < NX; ++i) m->P[NN][i + i * NX] += m->reg;
+    /* (P_k, k < N, checked below. A P_N that is not finite, its diagonal through reg, made
+     * every entry of P_{N-1} infinite or NaN before: the same verdict) */
+    if (!r_finite(m->P[NN], NX * NX)) return 1;
+  }
+  for (int k = top; k >= 0; --k) {
     const double *A = d->A + k * NX * NX, *B = d->B + k * NX * NU, *H = d->H + k * NZ * NZ;
     const double *Pn = m->P[k + 1];
     double *Pk = m->P[k], *Mk = m->M[k], *Nk = m->Nx[k], *Kk = m->K[k];
     double *At = m->At[k], *Bt = m->Bt[k];
     transpose(At, A, NX, NX);
     transpose(Bt, B, NX, NU);
-    /* PA = P_{k+1} A, PB = P_{k+1} B; M = H_uu + B' PB (+ reg), N = H_ux + B' PA and the
-     * upper triangle of P_k = H_xx + A' PA (each entry: its H entry, then the sum over l) */
-    /* (column by column, without the zeros of A and B: the model's structure; P_{k+1} finite) */
+    /* PA = P_{k+1} A, PB = P_{k+1} B (column by column, without the zeros of A and B: the
+     * model's structure; P_{k+1} is finite); M = H_uu + B' PB (+ reg), N = H_ux + B' PA and
+     * the upper triangle of P_k = H_xx + A' PA (each entry: its H entry, then the sum over l) */
     for (int i = 0; i < NX * NX; ++i) PA[i] = 0.0;
     for (int i = 0; i < NX * NU; ++i) PB[i] = 0.0;
     for (int j = 0; j < NX; ++j) gemv_acc(PA + j * NX, Pn, NX, A + j * NX, NX, NX, 1);
     for (int j = 0; j < NU; ++j) gemv_acc(PB + j * NX, Pn, NX, B + j * NX, NX, NX, 1);
-    for (int j = 0; j < NU; ++j) memcpy(Mk + j * NU, H + NX + (NX + j) * NZ, sizeof(double) * NU);
+    for (int j = 0; j < NU; ++j)
+      memcpy(Mk + j * NU, H + NX + (NX + j) * NZ, sizeof(double) * NU);
     gemm_acc(Mk, NU, Bt, NU, PB, NX, NU, NU, NX, 0);
     for (int j = 0; j < NU; ++j)
       for (int i = 0; i < NU; ++i) Mk[i + j * NU] += i == j ? m->reg : 0.0;
@@ -292,6 +306,7 @@ static int factorize(RMem *m, const int *act) {
     for (int i = 0; i < NX; ++i) Pk[i + i * NX] += m->reg;
     if (!r_finite(Pk, NX * NX)) return 1;
   }
+  m->fact_valid = 1;
   return 0;
 }
 
@@ -774,6 +789,7 @@ int emsr_solve(void *mem, const emsr_data *d, const emsr_opts *o, emsr_sol *s, d
   int outer = 0, dual = 0, nfact = 0, status = EMSR_MAX_ITER;
   m->d = d;
   m->reg = o->reg;
+  m->fact_valid = 0;
   info[6] = 0;
   if (!data_finite(d) || !r_finite(s->lam, NC)) {
     write_failure(m, s, info, 0, 0);
@@ -866,10 +882,11 @@ int emsr_solve(void *mem, const emsr_data *d, const emsr_opts *o, emsr_sol *s, d
     nact += s->lam[j] > 0;
   }
   double lmax = 0;
-  for (int k = 1; k <= NN; ++k) {
-    memcpy(m->lamd[k - 1], m->p[k], sizeof(m->lamd[k - 1]));
-    gemv_acc(m->lamd[k - 1], m->P[k], NX, m->dx[k], NX, NX, 0);
-    for (int i = 0; i < NX; ++i) lmax = fabs(m->lamd[k - 1][i]) > lmax ? fabs(m->lamd[k - 1][i]) : lmax;
+  for (int k = 1; k <= NN; ++k) { /* costates p_k + P_k dx_k */
+    double *t = m->lamd[k - 1];
+    memcpy(t, m->p[k], sizeof(m->lamd[k - 1]));
+    gemv_acc(t, m->P[k], NX, m->dx[k], NX, NX, 0);
+    for (int i = 0; i < NX; ++i) lmax = fabs(t[i]) > lmax ? fabs(t[i]) : lmax;
   }
   info[0] = outer, info[1] = dual, info[2] = nact, info[3] = lmax;
   info[4] = objective(m, s), info[5] = smax;
