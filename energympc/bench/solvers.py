@@ -149,7 +149,8 @@ def run_bench(quick: bool = False, duration: float | None = None, full: bool = F
     cfg = NMPCConfig.from_constraints()
     x0, ref = benchmark_case()
     T = duration or (0.5 if quick else 3.0)
-    result = {"case": "pitch -30 deg recovery, H=2 s, N=25, RK4x4, 50 Hz", "duration_s": T}
+    case = f"pitch -30 deg recovery, H={cfg.horizon_s:g} s, N={cfg.nodes}, RK4x{cfg.rk4_substeps}"
+    result = {"case": f"{case}, 50 Hz", "duration_s": T}
     result.update(open_loop_check(cfg, params, x0, ref))
     runs = {}
     variants = [("ipopt_warm", "ipopt", "converged", True),

@@ -115,7 +115,8 @@ def state_count_comparison(params=None, cfg=None, duration_s: float = 3.0, round
                 "closed_loop_cost": closed_loop_cost(res.df, ref, cfg),
                 "failures": int(res.metrics["controller_failures"]),
             }
-    out = {"case": "pitch -30 deg recovery, H=2 s, N=25, RK4x4, 50 Hz, 16-state plant",
+    out = {"case": f"pitch -30 deg recovery, H={cfg.horizon_s:g} s, N={cfg.nodes}, "
+                   f"RK4x{cfg.rk4_substeps}, 50 Hz, 16-state plant",
            "duration_s": float(duration_s), "rounds": int(rounds),
            "interleaving": "both controllers stepped on each measurement, order alternating",
            "nx_full": NX_BASE + full, "nx_reduced": NX_BASE + reduced, "variants": {}}  # fmt: skip

@@ -2,8 +2,9 @@
 (linearisation, plant step, horizon costs), the Riccati QP, the RTI loop (shift, warm start,
 preparation/feedback split, setters, status codes), the documented header ``energympc_nmpc.h``,
 a Makefile and ``example_closed_loop.c``, which flies the report's benchmark case (3 s recovery
-from -30 deg pitch, N = 25, H = 2 s, RK4 x 4) against the exported plant model at 200 Hz with the
-identified input delay and writes a CSV. Build and run: ``make -C DIR run``."""
+from -30 deg pitch, N = 25, H = 2 s, RK4 x the configured substeps) against the exported plant
+model at 200 Hz with the identified input delay and writes a CSV. Build and run:
+``make -C DIR run``."""
 
 from __future__ import annotations
 

@@ -1,7 +1,8 @@
 /* example_closed_loop.c - flies energympc's benchmark case (report 3.1 / Fig. 13: recovery from
- * -30 deg pitch at (0, 0, -1) m, N = 25, H = 2 s, RK4 x 4) with the exported NMPC against the
- * exported plant model (the CasADi-generated RK4 step of energympc.vehicle.model at 200 Hz, commands at
- * 50 Hz applied after the identified input delay, no wind), and writes one CSV row per plant
+ * -30 deg pitch at (0, 0, -1) m, N = 25, H = 2 s, RK4 x the configured substeps) with the
+ * exported NMPC against the exported plant model (the CasADi-generated RK4 step of
+ * energympc.vehicle.model at 200 Hz, commands at 50 Hz applied after the identified input delay,
+ * no wind), and writes one CSV row per plant
  * step: t_s, the state, the applied input, current_a, voltage_v.
  *   usage: example_closed_loop [out.csv]       (default closed_loop.csv)
  * Exit status 0 if the loop ran and ended within 1 cm of the target, 1 otherwise. */
