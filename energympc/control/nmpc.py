@@ -16,12 +16,14 @@ The embedded RTI (``solver="embedded", mode="rti"``) is the C loop of
 fallback input and statuses are all in C; per step Python packs the measured state and the
 reference over the horizon and makes one call. ``info["solver_status"]`` is the C status as it
 came (ok, max_iter, infeasible, nonfinite, factorization, bad_input, qp_max_iter,
-line_search). Whether to fly is the C's policy, read from its ``fly`` flag (``rti.c``
+line_search, warming). Whether to fly is the C's policy, read from its ``fly`` flag (``rti.c``
 ``flyable``): a converged step, or a cold start (first step, or after ``reset``) that stopped at
 its SQP iteration limit (``rti_init_iterations``) or at a failed line search with every QP
 converged (its last accepted iterate): ``info["status"] = "ok"`` with ``solver_status``
 "max_iter" or "line_search" and ``info["note"]`` saying so. A plan older than
-``cfg.max_plan_age_s`` is never flown.
+``cfg.max_plan_age_s`` is never flown; the cold start that follows in flight is real-time
+(``cfg.cold_start``): one Gauss-Newton step a period, "warming" (not flown) until a step moves
+the plan's positions by at most ``cfg.cold_settle_m``.
 The converged mode keeps its globalisation (line search, exact-Hessian switch) in Python around
 the same compiled QP. ``update_tuning(...)`` changes any runtime field of the config (weights,
 bounds, horizon length, energy options) without rebuilding; structural fields (nodes, substeps,
