@@ -37,13 +37,14 @@ def x86_csv(project):
 
 
 def _assert_supervisor_archive(d):
-    """The supervisor's C parts, the battery check among them, are in the built archive."""
+    """The supervisor's C parts, the battery check and the period's kernels among them, are in
+    the built archive."""
     ar = subprocess.run(["ar", "t", str(d / "libenergympc_supervisor.a")], capture_output=True,
                         text=True)  # fmt: skip
     assert ar.returncode == 0, ar.stderr
     members = set(ar.stdout.split())
     for o in ("ems_supervisor.o", "ems_pid.o", "ems_shaping.o", "ems_delay.o", "ems_battery.o",
-              "ems_battery_model.o"):  # fmt: skip
+              "ems_battery_model.o", "ems_kernel_pre.o", "ems_kernel_post.o"):  # fmt: skip
         assert o in members, o
 
 

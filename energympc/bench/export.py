@@ -5,7 +5,7 @@ report's benchmark case (:mod:`.case`) against the exported plant and writes a C
 battery EKF (:mod:`energympc.solvers.ekf_c`) for the vehicle's pack with ``example_ekf.c``,
 which runs it over a samples CSV; and the supervisor's decision logic
 (:mod:`energympc.solvers.supervisor_c`, :mod:`energympc.solvers.pid_c`, the shaping, the delay
-compensation and the battery check: ``libenergympc_supervisor.a``)."""
+compensation, the battery check and the period's two kernels: ``libenergympc_supervisor.a``)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ from ..battery import BatteryParams
 from ..control.pid import PIDGains
 from ..solvers import battery_c, delay_c, ekf_c, pid_c, shaping_c, supervisor_c
 from ..solvers.library import STRICT_FLAGS, _static, project_files
+from ..supervisor.config import SupervisorConfig
+from ..supervisor.kernels_c import kernel_files, per_piece
 from ..vehicle import model as M
 from .case import benchmark_case
 
@@ -93,7 +95,7 @@ STRICT = {strict}
 OBJ = ems_model.o riccati.o qp.o rti.o ems_platform.o closed_loop.o energympc_defaults.o
 EKF_OBJ = ems_ekf_model.o ems_ekf.o ems_ekf_defaults.o
 SUP_OBJ = ems_supervisor.o ems_pid_model.o ems_pid.o ems_shaping.o ems_delay_model.o ems_delay.o \
-    ems_battery_model.o ems_battery.o
+    ems_battery_model.o ems_battery.o ems_kernel_pre.o ems_kernel_post.o
 
 all: example_closed_loop example_ekf libenergympc_supervisor.a
 
@@ -148,6 +150,10 @@ def export_project(directory, cfg=None, params=None, constraints=None) -> list[P
     files.update(pid_c.project_files(tuple(f.name for f in fields(PIDGains))))
     files.update(delay_c.project_files())  # the delay compensation and the estimate check
     files.update(battery_c.project_files())  # the battery check and the fallback's cap
+    # the period's two kernels (supervisor.kernels) for the default supervisor of this model
+    sup = SupervisorConfig()
+    delay_s = float(params.input_delay_s) if sup.delay_s is None else sup.delay_s
+    files.update(kernel_files(per_piece(delay_s, sup.delay_max_step_s), ocp.N + 1))
     files["Makefile"] = MAKEFILE.format(strict=STRICT_FLAGS)
     with staged_folder(directory) as tmp:  # all the project or none of it
         for name, text in files.items():

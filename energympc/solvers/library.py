@@ -19,7 +19,11 @@ not use; :func:`strict_c` adds ``(void)name;`` casts so that it builds with
 
 from __future__ import annotations
 
+import hashlib
+import os
 import re
+import subprocess
+import tempfile
 from importlib import resources
 from pathlib import Path
 
@@ -202,6 +206,45 @@ def build_part(files: dict[str, str], name: str, what: str) -> Path:
     if so is None:
         raise RuntimeError(f"energympc: {what} needs a C compiler (gcc)")
     return so
+
+
+def build_linked(groups: list[tuple[dict[str, str], tuple[str, ...]]], name: str,
+                 what: str) -> Path:  # fmt: skip
+    """Path of the cached shared library linked from several translation units: each group
+    (files: name -> text, in build order; its compiler flags) is compiled as its own
+    amalgamation (:func:`library_source`), so that each part is the code it is in its own
+    library, then all are linked; ``what`` names it in the error."""
+    cc = codegen._compiler()
+    if cc is None or os.environ.get("ENERGYMPC_NO_CODEGEN") == "1":
+        raise RuntimeError(f"energympc: {what} needs a C compiler (gcc)")
+    sources = [(library_source(None, files), tuple(f for f in flags if f != "-shared"))
+               for files, flags in groups]  # fmt: skip
+    h = hashlib.sha256("\0".join([cc, codegen._host_cpu(), name]).encode())
+    for src, flags in sources:
+        h.update(("\0" + " ".join(flags) + "\0" + src).encode())
+    d = codegen.cache_dir()
+    so = d / f"{name}_{h.hexdigest()[:16]}.so"
+    if so.exists():
+        return so
+    d.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=d) as tmp:
+        objs = []
+        for k, (src, flags) in enumerate(sources):
+            c_file, o_file = Path(tmp, f"part{k}.c"), Path(tmp, f"part{k}.o")
+            c_file.write_text(src)
+            _run([cc, *flags, "-c", str(c_file), "-o", str(o_file)], what)
+            objs.append(str(o_file))
+        tmp_so = Path(tmp, so.name)
+        _run([cc, "-shared", "-fPIC", *objs, "-o", str(tmp_so), "-lm"], what)
+        os.replace(tmp_so, so)  # atomic: concurrent builders never see half a library
+    return so
+
+
+def _run(cmd: list[str], what: str) -> None:
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        detail = " ".join(r.stderr.split())[:400]
+        raise RuntimeError(f"energympc: {what} did not build: {detail}")
 
 
 _BUILT: dict[tuple, Path] = {}
