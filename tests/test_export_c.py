@@ -44,7 +44,8 @@ def _assert_supervisor_archive(d):
     assert ar.returncode == 0, ar.stderr
     members = set(ar.stdout.split())
     for o in ("ems_supervisor.o", "ems_pid.o", "ems_shaping.o", "ems_delay.o", "ems_battery.o",
-              "ems_battery_model.o", "ems_kernel_pre.o", "ems_kernel_post.o"):  # fmt: skip
+              "ems_battery_model.o", "ems_kernel_pre.o", "ems_kernel_post.o",
+              "ems_controller.o"):  # fmt: skip
         assert o in members, o
 
 

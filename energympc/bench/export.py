@@ -5,7 +5,8 @@ report's benchmark case (:mod:`.case`) against the exported plant and writes a C
 battery EKF (:mod:`energympc.solvers.ekf_c`) for the vehicle's pack with ``example_ekf.c``,
 which runs it over a samples CSV; and the supervisor's decision logic
 (:mod:`energympc.solvers.supervisor_c`, :mod:`energympc.solvers.pid_c`, the shaping, the delay
-compensation, the battery check and the period's two kernels: ``libenergympc_supervisor.a``)."""
+compensation, the battery check, the period's two kernels and the supervised controller's
+one entry point per control period, ``ems_controller_step``: ``libenergympc_supervisor.a``)."""
 
 from __future__ import annotations
 
@@ -95,7 +96,7 @@ STRICT = {strict}
 OBJ = ems_model.o riccati.o qp.o rti.o ems_platform.o closed_loop.o energympc_defaults.o
 EKF_OBJ = ems_ekf_model.o ems_ekf.o ems_ekf_defaults.o
 SUP_OBJ = ems_supervisor.o ems_pid_model.o ems_pid.o ems_shaping.o ems_delay_model.o ems_delay.o \
-    ems_battery_model.o ems_battery.o ems_kernel_pre.o ems_kernel_post.o
+    ems_battery_model.o ems_battery.o ems_kernel_pre.o ems_kernel_post.o ems_controller.o
 
 all: example_closed_loop example_ekf libenergympc_supervisor.a
 
@@ -154,6 +155,9 @@ def export_project(directory, cfg=None, params=None, constraints=None) -> list[P
     sup = SupervisorConfig()
     delay_s = float(params.input_delay_s) if sup.delay_s is None else sup.delay_s
     files.update(kernel_files(per_piece(delay_s, sup.delay_max_step_s), ocp.N + 1))
+    # the supervised controller's period: one entry point (energympc_controller.h)
+    for name in ("energympc_controller.h", "ems_controller.c"):
+        files[name] = _static(name)
     files["Makefile"] = MAKEFILE.format(strict=STRICT_FLAGS)
     with staged_folder(directory) as tmp:  # all the project or none of it
         for name, text in files.items():
