@@ -348,7 +348,7 @@ class BatteryCheck:
         self.throttle_min = float(throttle_min)
         x_h = np.zeros(NX)
         x_h[9], x_h[ISOC] = 1.0, 100.0
-        i_hover = float(get_model().current(x_h, u_trim, pv))
+        self.i_hover_a = i_hover = float(get_model().current(x_h, u_trim, pv))
         # hover is one effective throttle at every pack state (thrust depends on it alone)
         self.d_eff_hover = _effective_throttle_for_thrust(
             params.data["mass_kg"] * params.data["gravity_mps2"], pv

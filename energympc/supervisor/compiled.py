@@ -1,0 +1,336 @@
+"""The supervised controller flown by its C entry point (issue 20): :class:`CompiledSupervisor`
+makes one ``ems_controller`` (:mod:`.controller_c`) from the same parameters, constraints and
+:class:`.config.SupervisorConfig` as :class:`.supervisor.Supervisor`, and calls it once a
+control period; the step's protocol, info keys, events and notes are the Supervisor's, so that
+the simulator, the studies and the reports read it as they read the Python composition.
+
+What it flies: the embedded RTI NMPC (``NMPCController(solver="embedded", mode="rti")``, its
+tuning read when the controller is made; latency spikes around it,
+:class:`energympc.simulation.faults.LatencySpikes`, are the C's latency injection) with the
+cascaded PID as fallback, on the "model" deadline clock. The reference is the caller's,
+sampled by the C through a callback at the times it needs (now, the NMPC's horizon from
+t + d, the PID's t + d +- 20 ms).
+
+Example::
+
+    sup = build_compiled(params, constraints, build_nmpc(params, constraints))
+    res = simulate(sup, man.reference(), man.duration_s, params, x0=man.x0(params))
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from ..control.pid import CascadedPID
+from ..control.reference import Reference
+from ..solvers import battery_c, supervisor_c
+from ..solvers.library import STATUS
+from ..vehicle.model import IDF, NU, NX, param_vector
+from ..vehicle.parameters import Constraints, Params, load_constraints
+from . import controller_c, kernels_c
+from .checks import BatteryCheck
+from .config import FALLBACK, LANDED, NMPC, V_MARGIN_CELL_V, Event, SupervisorConfig
+from .shaping import landing_time_s
+
+_MODES = supervisor_c.MODES
+
+
+def _unwrap(primary):
+    """(the NMPC, (extra_ms, every, offset) of latency spikes around it, or None). The spikes
+    are recognised by their attributes (:class:`energympc.simulation.faults.LatencySpikes`:
+    the simulation layer is above this one)."""
+    own = vars(primary)
+    spikes = None
+    if {"inner", "extra_ms", "every", "offset"} <= own.keys():
+        spikes, primary = (own["extra_ms"], own["every"], own["offset"]), own["inner"]
+    if not vars(primary).get("_c_rti", False):  # the NMPC itself (no other wrapper's faults)
+        raise ValueError("CompiledSupervisor: expected the embedded RTI NMPC as primary "
+                         "(NMPCController(solver='embedded', mode='rti'))")  # fmt: skip
+    if primary.cfg.scales_pending:
+        raise ValueError("CompiledSupervisor: expected the NMPC's scales set (its tuning)")
+    return primary, spikes
+
+
+def _set(c, values: dict) -> None:
+    """``values`` into the C config ``c`` (by field name: arrays entry by entry)."""
+    for k, v in values.items():
+        if isinstance(v, list | tuple | np.ndarray):
+            getattr(c, k)[:] = [float(e) for e in v]
+        else:
+            setattr(c, k, v)
+
+
+def _supervisor_values(cfg: SupervisorConfig, delay_s: float) -> dict:
+    """The SupervisorConfig's numbers, by C config field."""
+    out = {k: float(getattr(cfg, k)) for k in (
+        "compute_base_ms", "compute_per_sqp_iteration_ms", "compute_per_qp_iteration_ms",
+        "compute_supervisor_ms", "compute_fallback_ms", "blend_s", "delay_max_step_s",
+        "jump_position_m", "jump_velocity_mps", "jump_attitude_deg", "plan_consistency_m",
+        "plan_max_tilt_deg", "bound_tol", "integral_gain_per_s", "integral_zone_m",
+        "integral_max_m", "min_altitude_m", "land_hold_s", "land_descent_mps", "flare_m",
+        "touchdown_m")}  # fmt: skip
+    out.update(period_s=cfg.control_period_s, deadline_ms=cfg.deadline_ms, delay_s=delay_s,
+               rearm_after=math.ceil(cfg.rearm_after),  # whole counts (ModeMachine)
+               delay_compensation=bool(cfg.delay_compensation),
+               preflight_init=bool(cfg.preflight_init))  # fmt: skip
+    return out
+
+
+def _battery_values(params: Params, cfg: SupervisorConfig, battery: BatteryCheck) -> dict:
+    """The battery check's numbers (BatteryCheck's ems_battery_init arguments)."""
+    v_min, reserve = cfg.v_min_cell_v, cfg.battery_reserve_pct
+    return dict(
+        cells=battery.cells,
+        capacity_ah=float(params.battery["capacity_ah"]),
+        i_hover_a=battery.i_hover_a,
+        v_cutoff_cell_v=float(params.battery["v_min_cell_v"]),
+        v_margin_cell_v=V_MARGIN_CELL_V,
+        has_v_min=v_min is not None,
+        has_reserve=reserve is not None,
+        v_min_cell_v=float(v_min or 0.0),
+        reserve_pct=float(reserve or 0.0),
+        d_eff_hover=float(battery.d_eff_hover),
+    )
+
+
+def _nmpc_values(nmpc) -> dict:
+    """The NMPC's settings (``RTISolver.configure``'s, in its order) and its time grids."""
+    ncfg, ocp = nmpc.cfg, nmpc.ocp
+    L = ocp.layout
+    return dict(
+        nmpc_params=L.pack(ncfg, nmpc.pv, np.zeros((L.n_ref, 13)), ncfg.h),
+        nmpc_lo=ncfg.u_lower, nmpc_hi=ncfg.u_upper, nmpc_u_init=nmpc._hover_u(),
+        nmpc_z_max_m=ncfg.z_max_m, nmpc_energy_eps=ncfg.energy_eps,
+        nmpc_soc_reserve_pct=ncfg.soc_reserve_pct, cold_iterations=nmpc.rti_init_iterations,
+        sqp_tol=nmpc.tol, qp_max_iter=100, qp_tol=1e-9, qp_reg=max(ncfg.hess_reg, 1e-12),
+        nmpc_v_min_cell_v=ncfg.v_min_cell_v, nmpc_i_max_a=ncfg.i_max_a,
+        battery_l1=ncfg.battery_l1, battery_l2=ncfg.battery_l2,
+        max_plan_age_s=ncfg.plan_age_limit_s, realtime_cold=int(ncfg.cold_start == "realtime"),
+        cold_settle_m=ncfg.cold_settle_m, ref_times_s=ocp.ref_times(ncfg.h),
+        node_times_s=ocp.node_times(ncfg.h),
+    )  # fmt: skip
+
+
+def _pid_values(pid: CascadedPID) -> dict:
+    """The PID's ems_pid_init arguments and its own delay line's sub-step."""
+    return dict(
+        pid_gains=pid.gains.vector(),
+        pid_delay_s=pid.delay_s,
+        pid_period_s=pid.period_s,
+        pid_max_step_s=pid._delay.max_step_s,
+        pid_predict_delay=pid.predict_delay,
+    )
+
+
+class CompiledSupervisor:
+    """The supervised NMPC of :class:`.supervisor.Supervisor` as one C call a period (module
+    docstring); usually built by :func:`build_compiled`. ``fallback``: the
+    :class:`~energympc.control.pid.CascadedPID` whose gains, delay and rate the C's PID takes."""
+
+    def __init__(self, primary, fallback: CascadedPID, params: Params,
+                 constraints: Constraints | None = None,
+                 config: SupervisorConfig | None = None):  # fmt: skip
+        self.primary, self.fallback = primary, fallback
+        self.nmpc, self._spikes = _unwrap(primary)
+        self.cfg = cfg = config or SupervisorConfig()
+        if cfg.clock != "model":
+            raise ValueError(f"SupervisorConfig.clock: expected 'model' for the C supervisor, "
+                             f"got {cfg.clock!r}")  # fmt: skip
+        c = constraints or load_constraints()
+        self.lo, self.hi = np.asarray(c.u_lower, float), np.asarray(c.u_upper, float)
+        self.pv = param_vector(params)
+        self.u_trim = np.clip(fallback.u_trim, self.lo, self.hi)
+        self.name = f"supervised {getattr(primary, 'name', 'nmpc')} (C)"
+        delay_s = params.input_delay_s if cfg.delay_s is None else float(cfg.delay_s)
+        self.battery = BatteryCheck(params, cfg, self.u_trim, self.pv, self.lo[IDF])
+        ocp = self.nmpc.ocp
+        pieces = kernels_c.per_piece(delay_s, cfg.delay_max_step_s)
+        self.lib = lib = controller_c.functions(ocp, pieces)
+        self._c = cc = controller_c.config_type(ocp.layout.size, len(ocp.ref_times(1.0)),
+                                                ocp.N + 1)()  # fmt: skip
+        _set(cc, _supervisor_values(cfg, delay_s) | _battery_values(params, cfg, self.battery)
+             | _nmpc_values(self.nmpc) | _pid_values(fallback))  # fmt: skip
+        _set(cc, dict(p=self.pv, lo=self.lo, hi=self.hi, u_trim=self.u_trim, z_max_m=c.z_max_m))
+        self._reference: Reference | None = None
+        self._ref_fn = controller_c.REFERENCE_FN(self._sample)  # kept: the C holds its address
+        cc.reference = self._ref_fn
+        self._mem = ctypes.create_string_buffer(lib.ems_controller_workspace_size() + 8)
+        base = ctypes.addressof(self._mem)
+        self._ptr = lib.ems_controller_init(base + (-base) % 8, len(self._mem) - 8,
+                                            ctypes.addressof(cc))  # fmt: skip
+        if not self._ptr:
+            raise ValueError("CompiledSupervisor: ems_controller_init refused the settings")
+        self._nmpc_ptr = lib.ems_controller_nmpc(self._ptr)
+        self._info = controller_c.InfoC()
+        self._x, self._u = np.zeros(NX), np.zeros(NU)
+        self._call = (lib.ems_controller_step, self._x.ctypes.data, self._u.ctypes.data,
+                      ctypes.addressof(self._info))  # fmt: skip
+        self._new_run()
+
+    # ----------------------------------------------------------------------------------------
+    def _sample(self, _user, n: int, times, rows) -> None:
+        """The reference hook: ``n`` rows of the reference at ``times`` into ``rows``."""
+        t = np.ctypeslib.as_array(times, (n,)).copy()
+        np.ctypeslib.as_array(rows, (n, 13))[...] = self._reference.states(t)[:, :13]
+
+    def _new_run(self) -> None:
+        self.events_: list[Event] = []
+        self._notes: list[dict] = []
+        self._k, self._first, self._pending = 0, True, False
+        self._mode = 0
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        x0 = np.ascontiguousarray(x0, float)
+        self._new_run()
+        keep = x0.shape == (NX,)
+        self.lib.ems_controller_reset(self._ptr, float(t0), x0.ctypes.data if keep else None)
+
+    @property
+    def mode(self) -> str:
+        return _MODES[self._mode]
+
+    @property
+    def deadline_misses(self) -> int:
+        return int(self.lib.ems_controller_deadline_misses(self._ptr))
+
+    @property
+    def v_min_cell_v(self) -> float:
+        """Loaded cell voltage [V] below which the vehicle holds and lands."""
+        return self.battery.v_min_cell_v
+
+    def events(self, t_now: float | None = None) -> list[dict]:
+        """Fallback periods: start, reason, duration (as :meth:`.Supervisor.events`)."""
+        return [e.as_dict(t_now) for e in sorted(self.events_, key=lambda e: e.t_s)]
+
+    def notes(self) -> list[dict]:
+        """Reference events: clamped below-ground references, battery-reserve landing."""
+        return list(self._notes)
+
+    def landing_time_s(self, x: np.ndarray) -> float:
+        """Duration [s] of a hold-and-land from state ``x``."""
+        return landing_time_s(x, self.cfg)
+
+    # ----------------------------------------------------------------------------------------
+    def step(self, t: float, x_meas: np.ndarray, reference: Reference):
+        x = np.asarray(x_meas, float).reshape(-1)
+        self._x[:] = x if x.shape == (NX,) else np.nan
+        if self._spikes is not None:
+            self._spike()
+        self._reference = reference
+        fn, px, pu, pi = self._call
+        w0 = time.perf_counter()
+        self._mode = fn(self._ptr, float(t), px, pu, pi)
+        wall_ms = (time.perf_counter() - w0) * 1e3
+        faults = self._faults()
+        self._record(t, faults)
+        if self._info.primary_ran:
+            self._k, self._pending = self._k + 1, False
+        return self._u.copy(), self._info_dict(t, faults, wall_ms)
+
+    def _spike(self) -> None:
+        """LatencySpikes' schedule on the primary's calls (k counts them: the pre-flight solve
+        is the first; a period without a finite estimate makes none): every ``every``-th from
+        ``offset`` is ``extra_ms`` late, injected until the C's primary step takes it."""
+        extra, every, offset = self._spikes
+        if self._first and self.cfg.preflight_init and np.isfinite(self._x).all():
+            self._k += 1  # the pre-flight solve (its spike is not part of a period)
+        self._first = False
+        if not self._pending and self._k >= offset and (self._k - offset) % every == 0:
+            self.lib.ems_controller_inject_latency(self._ptr, extra)
+            self._pending = True
+
+    def _faults(self) -> list[str]:
+        """The period's faults by name, in the Supervisor's order (the estimate's first)."""
+        ci = self._info
+        out = []
+        if ci.estimate_faults & 1:
+            out.append("nonfinite_state")
+        if ci.estimate_faults & 2:
+            out.append("state_jump")
+        status = self._nmpc_status()
+        for bit, name in supervisor_c.FAULTS:
+            if ci.primary_faults & bit:
+                out.append(f"solver:{status}" if name == "solver" else name)
+        return out
+
+    def _nmpc_status(self) -> str:
+        ci = self._info
+        if not ci.primary_ran:
+            return "skipped"
+        return "ok" if ci.nmpc.fly else STATUS.get(ci.nmpc_status, f"status_{ci.nmpc_status}")
+
+    def _record(self, t: float, faults: list[str]) -> None:
+        """The mode periods (ModeMachine's record) and the reference notes of this period."""
+        ci = self._info
+        for k in range(ci.n_entered):
+            mode = _MODES[ci.entered[k]]
+            if self.events_ and self.events_[-1].end_s is None:
+                self.events_[-1].end_s = t
+            if mode != NMPC:
+                self.events_.append(Event(t, ",".join(faults) if mode == FALLBACK else
+                                          "touchdown", mode))  # fmt: skip
+        if ci.clamp_note:
+            self._notes.append({"t_s": t, "event": "reference_below_ground_clamped",
+                                "z_ref_m": ci.z_ref_m})  # fmt: skip
+        if ci.landing_limit:
+            soc = ci.landing_limit == battery_c.SOC_RESERVE
+            note = {"t_s": t, "event": "battery_reserve_hold_and_land" if soc else
+                    "low_voltage_hold_and_land", "limit": "soc_reserve" if soc else "v_min_cell",
+                    "soc_predicted_pct": float(ci.soc_predicted_pct)}  # fmt: skip
+            if not soc:
+                note.update(v_cell_predicted_v=float(ci.v_cell_predicted_v),
+                            v_min_cell_v=self.v_min_cell_v)  # fmt: skip
+            self._notes.append(note)
+
+    def _info_dict(self, t: float, faults: list[str], wall_ms: float) -> dict:
+        """The step's info, with the keys of :meth:`.Supervisor._info`."""
+        ci, mode = self._info, _MODES[self._info.mode]
+        ni = ci.nmpc
+        if mode in (NMPC, LANDED):
+            status = "ok"
+        else:
+            status = f"fallback:{','.join(faults) or 'rearming'}"
+        if ci.held_last_command:
+            status += ";held_last_command"
+        ran = bool(ci.primary_ran)
+        info = {
+            "status": status, "ok": status == "ok", "mode": mode, "faults": ",".join(faults),
+            "solve_ms": wall_ms if ran else math.nan, "nmpc_ms": ci.nmpc_ms,
+            "step_ms": ci.step_ms, "supervisor_ms": wall_ms, "latency_s": ci.latency_s,
+            "deadline_miss": bool(ci.deadline_miss), "injected_latency_ms": ci.injected_ms,
+            "ref_offset_m": np.array(ci.offset_m[:]), "nmpc_status": self._nmpc_status(),
+            "iterations": ni.iterations if ran else np.nan, "cost": ni.cost if ran else np.nan,
+        }  # fmt: skip
+        ncfg = self.nmpc.cfg
+        if ran and (math.isfinite(ncfg.v_min_cell_v) or math.isfinite(ncfg.i_max_a)):
+            info.update(battery_slack_v=ni.slack_v, battery_slack_a=ni.slack_i,
+                        v_cell_plan_min=ni.v_cell_plan)  # fmt: skip
+        if ci.plan:
+            X, _ = self.nmpc._plan_views(self._plan())
+            info["predicted_x"] = X
+            info["predicted_t"] = ci.t_hat + self.nmpc.ocp.node_times(ncfg.h)
+        if ci.fallback_ran:
+            info["fallback_status"] = "ok"
+        return info
+
+    def _plan(self) -> np.ndarray:
+        """The C NMPC's stored plan (a view)."""
+        ptr = self.lib.ems_plan(self._nmpc_ptr)
+        nw = self.nmpc.ocp.nw
+        return np.ctypeslib.as_array(ctypes.cast(ptr, ctypes.POINTER(ctypes.c_double)), (nw,))
+
+
+def build_compiled(params: Params, constraints: Constraints, primary, *,
+                   control_rate_hz: float = 50.0, delay_s: float | None = None,
+                   config: SupervisorConfig | None = None) -> CompiledSupervisor:  # fmt: skip
+    """:func:`.build.build_supervised`'s controller, flown by the C entry point."""
+    delay_s = params.input_delay_s if delay_s is None else delay_s
+    fallback = CascadedPID(params, constraints, delay_s=delay_s, control_rate_hz=control_rate_hz)
+    cfg = dataclasses.replace(config or SupervisorConfig(), control_period_s=1.0 / control_rate_hz,
+                              delay_s=delay_s)  # fmt: skip
+    return CompiledSupervisor(primary, fallback, params, constraints, cfg)

@@ -1,0 +1,97 @@
+"""The supervised controller's C entry point (ems_controller_step, energympc.supervisor.compiled)
+flies what the Python Supervisor flies: on relocate_2m, yaw_90 and relocate_2m_wind, nominal,
+with injected latency spikes and with NaN state estimates, and on the low-SOC flights that
+start the landings, the closed loops (plant states, commands, release times), the modes, the
+statuses, the fallback events and the notes are the same (to 1e-9; they are bit for bit)."""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from energympc.simulation import simulate
+from energympc.simulation.faults import (
+    BelowGround,
+    FailingSolver,
+    LatencySpikes,
+    NonFiniteMeasurement,
+)
+from energympc.simulation.manoeuvres import get_manoeuvre
+from energympc.supervisor import SupervisorConfig
+from energympc.supervisor.build import build_nmpc, build_supervised
+from energympc.supervisor.compiled import build_compiled
+from energympc.vehicle.model import ISOC
+from energympc.vehicle.parameters import load_constraints, load_params
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+P, C = load_params(), load_constraints()
+CMD = ["cmd_dR", "cmd_dP", "cmd_dF", "cmd_dFdiff", "latency_s"]
+
+
+@pytest.fixture(scope="module")
+def nmpc():
+    return build_nmpc(P, C)  # compiled once (cached), reset by every run
+
+
+def _fly(builder, nmpc, name, fault=None, soc=None, duration=None, reference=None, **cfg):
+    man = get_manoeuvre(name)
+    x0 = man.x0(P).copy()
+    if soc is not None:
+        x0[ISOC] = soc
+    primary = LatencySpikes(nmpc, extra_ms=30.0, every=10) if fault == "latency" else nmpc
+    sup = builder(P, C, primary, config=SupervisorConfig(**cfg))
+    measure = NonFiniteMeasurement(every=7) if fault == "nan" else None
+    duration = duration or man.duration_s
+    res = simulate(sup, reference or man.reference(), duration, P, x0=x0,
+                   wind=man.wind_model(), measure=measure, seed=1)  # fmt: skip
+    return sup, res, duration
+
+
+def _same(nmpc, name, **kw):
+    (a, ra, dur), (b, rb, _) = (
+        _fly(f, nmpc, name, **kw) for f in (build_supervised, build_compiled)
+    )
+    num = [c for c in ra.df.columns if ra.df[c].dtype != object]
+    assert ra.df.shape == rb.df.shape and len(ra.controls) == len(rb.controls)
+    assert np.max(np.abs(ra.df[num].to_numpy(float) - rb.df[num].to_numpy(float))) <= 1e-9
+    assert np.max(np.abs(ra.controls[CMD].to_numpy() - rb.controls[CMD].to_numpy())) <= 1e-9
+    assert (ra.controls["mode"] == rb.controls["mode"]).all()
+    assert [s["status"] for s in ra.steps] == [s["status"] for s in rb.steps]
+    assert [s["nmpc_status"] for s in ra.steps] == [s["nmpc_status"] for s in rb.steps]
+    assert a.events(dur) == b.events(dur) and a.notes() == b.notes()
+    assert a.deadline_misses == b.deadline_misses
+    return ra, a
+
+
+@pytest.mark.parametrize("name", ["relocate_2m", "yaw_90", "relocate_2m_wind"])
+@pytest.mark.parametrize("fault", [None, "latency", "nan"])
+def test_c_entry_point_flies_the_python_supervisor(nmpc, name, fault):
+    res, sup = _same(nmpc, name, fault=fault)
+    modes = res.controls["mode"].to_numpy()
+    if fault is None:
+        assert (modes == "nmpc").all()
+    else:  # the faults did reach the supervisor: the PID flew, the events say why
+        assert (modes == "fallback").any() and sup.events(5.0)
+    if fault == "latency":
+        assert sup.deadline_misses >= 20
+
+
+def test_c_entry_point_lands_on_low_voltage_and_clamps(nmpc):
+    res, sup = _same(nmpc, "relocate_2m", soc=12.0)
+    assert [n["limit"] for n in sup.notes()] == ["v_min_cell"]
+    ref = BelowGround(get_manoeuvre("hover").reference(), 1.0)
+    _, sup = _same(nmpc, "hover", duration=2.0, reference=ref)
+    assert [n["event"] for n in sup.notes()] == ["reference_below_ground_clamped"]
+
+
+def test_c_entry_point_lands_on_the_reserve_and_touches_down(nmpc):
+    res, sup = _same(nmpc, "hover", soc=20.3, duration=12.0, battery_reserve_pct=20.0)
+    assert [n["limit"] for n in sup.notes()] == ["soc_reserve"]
+    assert res.controls["mode"].iloc[-1] == "landed"
+
+
+def test_compiled_supervisor_refuses_what_it_does_not_fly(nmpc):
+    with pytest.raises(ValueError, match="embedded RTI NMPC"):
+        build_compiled(P, C, FailingSolver(nmpc, every=3))
+    with pytest.raises(ValueError, match="clock"):
+        build_compiled(P, C, nmpc, config=SupervisorConfig(clock="wall"))
