@@ -49,6 +49,8 @@ struct ems_controller {
   int has_prev_plan;
   double prev_t[NODES], prev_p[3 * NODES]; /* the last finite plan: times, positions */
   double inject_ms;
+  double v_min_now, v_min_next; /* the NMPC's cell-voltage limit, and one set for its next step */
+  int has_v_min_next;
   double now_t, now_row[NR]; /* the reference at the last safe(), before the clamp */
   int now_valid;
   double ref_times[NREF], ref_rows[NREF * NR];
@@ -82,6 +84,10 @@ size_t ems_controller_workspace_size(void) {
 const ems_nmpc *ems_controller_nmpc(const ems_controller *c) { return c->nmpc; }
 int ems_controller_deadline_misses(const ems_controller *c) { return c->deadline_misses; }
 void ems_controller_inject_latency(ems_controller *c, double extra_ms) { c->inject_ms += extra_ms; }
+void ems_controller_set_v_min_cell_v(ems_controller *c, double v_min_cell_v) {
+  c->v_min_next = v_min_cell_v;
+  c->has_v_min_next = 1;
+}
 
 /* ---- the NMPC's settings (RTISolver.configure) ---------------------------------------- */
 static int configure_nmpc(ems_controller *c) {
@@ -99,6 +105,8 @@ static int configure_nmpc(ems_controller *c) {
   s = s ? s : ems_set_max_plan_age(m, g->max_plan_age_s);
   s = s ? s : ems_set_realtime_cold(m, g->realtime_cold, g->cold_settle_m);
   c->reserve_lowered = 0;
+  c->v_min_now = g->nmpc_v_min_cell_v;
+  c->has_v_min_next = 0;
   return s;
 }
 
@@ -288,11 +296,18 @@ static int estimate(ems_controller *c, double t, const double *x_meas, double *x
 }
 
 /* ---- the primary (Supervisor._solve_primary, StepKernels.plan) --------------------------- */
-/* The NMPC's step from x_hat at t_hat on the reference (shifted when shift). */
+/* The NMPC's step from x_hat at t_hat on the reference (shifted when shift), under the
+ * cell-voltage limit set since its last step (its QP rows; the fallback's cap from then). */
 static int nmpc_step(ems_controller *c, double t_hat, const double *x_hat, int shift) {
+  const ems_controller_config *g = &c->cfg;
   double x[EMS_NX];
   int k;
-  for (k = 0; k < NREF; ++k) c->ref_times[k] = t_hat + c->cfg.ref_times_s[k];
+  if (c->has_v_min_next) {
+    c->v_min_now = c->v_min_next;
+    c->has_v_min_next = 0;
+    ems_set_battery_limits(c->nmpc, c->v_min_now, g->nmpc_i_max_a, g->battery_l1, g->battery_l2);
+  }
+  for (k = 0; k < NREF; ++k) c->ref_times[k] = t_hat + g->ref_times_s[k];
   reference_rows(c, NREF, c->ref_times, c->ref_rows, shift);
   copy(x, x_hat, EMS_NX);
   return ems_step_measured(c->nmpc, t_hat, x, c->ref_rows);
@@ -442,7 +457,7 @@ static void command(ems_controller *c, double t, const double *x, double *u,
     info->pid_saturated = pi.saturated;
     info->pid_thrust_n = pi.thrust_n;
     info->pid_tilt_cmd_deg = pi.tilt_cmd_deg;
-    if (ems_battery_within_limits(&c->batt, x, u, g->nmpc_v_min_cell_v, g->nmpc_i_max_a,
+    if (ems_battery_within_limits(&c->batt, x, u, c->v_min_now, g->nmpc_i_max_a,
                                   g->lo[EMS_IDF], tmp))
       copy(u, tmp, NU);
   }

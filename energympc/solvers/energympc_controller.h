@@ -34,15 +34,23 @@
  * compute_fallback_ms; time comes in as the argument t [s] (no clock is read).
  *
  * No allocation after ems_controller_init (one caller-owned workspace of
- * ems_controller_workspace_size() bytes), no system call. Worst-case work of one period:
- * one NMPC step (energympc_nmpc.h: with ems_set_realtime_cold one linearisation and one QP;
- * the pre-flight solve before the first period is the cold-start SQP), one pre and at most
- * two post kernel calls, at most one ems_delay_propagate of the supervisor's compensator
- * (the interval t..t+d when the pre kernel could not predict, or t0..t for a non-finite
- * estimate) and two of the PID's (its step and a hand-over: t..t+d each), one PID step and
- * one hand-over, ems_plan_consistent on the two plans' EMS_CTRL_NODES nodes, and the
- * reference hook at most four times (1 + EMS_CTRL_NREF + 3 + 3 rows).
- *
+ * ems_controller_workspace_size() bytes), no system call. Worst-case work of one period, in
+ * units of its parts:
+ *   - one NMPC step (energympc_nmpc.h: with ems_set_realtime_cold one linearisation and one
+ *     QP; the first period adds the pre-flight solve, the cold-start SQP, when preflight_init);
+ *   - one pre and one post kernel call (energympc_kernels_dims.h: fixed work, no loop on data);
+ *   - at most two ems_delay_propagate of the supervisor's compensator (the jump check's
+ *     prediction when the pre kernel could not make it, and x_hat(t + d) when it could not:
+ *     a period each, 1-2 sub-steps a piece of constant input; for a non-finite estimate the
+ *     dead reckoning from the last finite one instead, a sub-step per delay_max_step_s of the
+ *     dropout) and at most two of the PID's (its step and a hand-over, t..t + d each); each
+ *     refuses more than EMS_DELAY_MAX_SUBSTEPS model steps;
+ *   - at most one PID step and one hand-over (energympc_pid.h), one ems_battery_within_limits,
+ *     one ems_plan_consistent on two plans of EMS_CTRL_NODES nodes, one landing start;
+ *   - the reference hook at most five times: 1 row (now), EMS_CTRL_NREF rows (the NMPC's
+ *     horizon), 3 rows (the PID's step), 3 rows (the hand-over), 1 row (the integrator, only
+ *     when the row of now was not kept), each row clamped or sampled from the landing (PCHIP)
+ *     and shifted: O(rows).
  * Every number is computed as the Python supervisor computes it, in its order: built without
  * FMA contraction, a flight is the Python Supervisor's to the last bit (tests/test_controller_c.py).
  */
@@ -157,6 +165,11 @@ int ems_controller_step(ems_controller *c, double t, const double *x_meas, doubl
 /* Fault injection (energympc.simulation.faults.LatencySpikes): the next NMPC step is reported
  * extra_ms later than it was. */
 void ems_controller_inject_latency(ems_controller *c, double extra_ms);
+
+/* The NMPC's loaded-cell-voltage limit [V] from its next step on (its QP rows, and the cap of
+ * the fallback's throttle from then; energympc.simulation.battery_estimate.VoltageMargin: the
+ * battery estimate's margin); a reset restores the configured one. */
+void ems_controller_set_v_min_cell_v(ems_controller *c, double v_min_cell_v);
 
 /* The NMPC inside (its plan: ems_plan), and the deadline misses of the run. */
 const ems_nmpc *ems_controller_nmpc(const ems_controller *c);

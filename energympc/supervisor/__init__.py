@@ -34,7 +34,12 @@ decisions and the landing reference's interpolation (``ems_shaping.c``,
 (``ems_delay.c``, :mod:`energympc.solvers.delay_c`), the battery check's decisions and the
 fallback's throttle cap (``ems_battery.c``, :mod:`energympc.solvers.battery_c`; the voltages it
 compares are compiled CasADi calls); the classes here call them and keep the records (events,
-fault names) and the reference objects. Still Python: the composition of a period.
+fault names) and the reference objects. The composition of a period is in C too
+(``ems_controller.c``: ``ems_controller_step``, with the period's two kernels as generated C,
+:mod:`.kernels_c`, :mod:`.controller_c`): :class:`.compiled.CompiledSupervisor` flies it, and
+:class:`Supervisor` flies its runs through it whenever its primary is the embedded RTI NMPC
+and its fallback the cascaded PID on the "model" clock (bit for bit the flight of its own
+composition, which flies any other primary, clock or fault wrapper).
 """
 
 from .config import CLOCKS, FALLBACK, LANDED, NMPC, V_MARGIN_CELL_V, Event, SupervisorConfig

@@ -61,9 +61,12 @@ def build_supervised(
     delay_s: float | None = None,
     config: SupervisorConfig | None = None,
     clock=None,
+    c_entry: bool | None = None,
 ) -> Supervisor:
     """``primary`` (an NMPC) supervised with the cascaded PID as fallback, at
-    ``control_rate_hz`` [Hz], compensating ``delay_s`` [s] (default: the identified input delay).
+    ``control_rate_hz`` [Hz], compensating ``delay_s`` [s] (default: the identified input delay);
+    ``c_entry``: whether the C entry point flies it (default: when it can, see
+    :class:`~energympc.supervisor.Supervisor`).
 
     Example::
 
@@ -79,7 +82,7 @@ def build_supervised(
     # a copy: the caller's config may serve other controllers at other rates and delays
     cfg = dataclasses.replace(config or SupervisorConfig(), control_period_s=1.0 / control_rate_hz,
                               delay_s=delay_s)  # fmt: skip
-    return Supervisor(primary, fallback, params, constraints, cfg, clock=clock)
+    return Supervisor(primary, fallback, params, constraints, cfg, clock=clock, c_entry=c_entry)
 
 
 def build_supervised_nmpc(

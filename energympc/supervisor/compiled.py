@@ -40,20 +40,28 @@ from .shaping import landing_time_s
 _MODES = supervisor_c.MODES
 
 
-def _unwrap(primary):
-    """(the NMPC, (extra_ms, every, offset) of latency spikes around it, or None). The spikes
-    are recognised by their attributes (:class:`energympc.simulation.faults.LatencySpikes`:
-    the simulation layer is above this one)."""
+def unwrap(primary) -> tuple:
+    """(the NMPC, (extra_ms, every, offset) of latency spikes around it or None, the voltage
+    margin around it or None): the wrappers the C flies, recognised by their attributes
+    (:class:`energympc.simulation.faults.LatencySpikes` outside
+    :class:`energympc.simulation.battery_estimate.VoltageMargin`, as ``energympc run`` wraps
+    them: the simulation layer is above this one). ValueError for anything else (another
+    wrapper, a solver or step replaced on the instance, scales still to be taken)."""
+    spikes = margin = None
     own = vars(primary)
-    spikes = None
     if {"inner", "extra_ms", "every", "offset"} <= own.keys():
         spikes, primary = (own["extra_ms"], own["every"], own["offset"]), own["inner"]
-    if not vars(primary).get("_c_rti", False):  # the NMPC itself (no other wrapper's faults)
+        own = vars(primary)
+    if {"inner", "observer", "v_min_base"} <= own.keys():
+        margin, primary = primary, own["inner"]
+        own = vars(primary)
+    solver = own.get("solver")
+    if not own.get("_c_rti", False) or "step" in own or "step" in vars(solver):
         raise ValueError("CompiledSupervisor: expected the embedded RTI NMPC as primary "
                          "(NMPCController(solver='embedded', mode='rti'))")  # fmt: skip
     if primary.cfg.scales_pending:
         raise ValueError("CompiledSupervisor: expected the NMPC's scales set (its tuning)")
-    return primary, spikes
+    return primary, spikes, margin
 
 
 def _set(c, values: dict) -> None:
@@ -136,7 +144,7 @@ class CompiledSupervisor:
                  constraints: Constraints | None = None,
                  config: SupervisorConfig | None = None):  # fmt: skip
         self.primary, self.fallback = primary, fallback
-        self.nmpc, self._spikes = _unwrap(primary)
+        self.nmpc, self._spikes, self._margin = unwrap(primary)
         self.cfg = cfg = config or SupervisorConfig()
         if cfg.clock != "model":
             raise ValueError(f"SupervisorConfig.clock: expected 'model' for the C supervisor, "
@@ -156,6 +164,8 @@ class CompiledSupervisor:
         _set(cc, _supervisor_values(cfg, delay_s) | _battery_values(params, cfg, self.battery)
              | _nmpc_values(self.nmpc) | _pid_values(fallback))  # fmt: skip
         _set(cc, dict(p=self.pv, lo=self.lo, hi=self.hi, u_trim=self.u_trim, z_max_m=c.z_max_m))
+        if self._margin is not None:  # the run starts at the base limit (VoltageMargin.reset)
+            _set(cc, {"nmpc_v_min_cell_v": self._margin.v_min_base})
         self._reference: Reference | None = None
         self._ref_fn = controller_c.REFERENCE_FN(self._sample)  # kept: the C holds its address
         cc.reference = self._ref_fn
@@ -166,6 +176,9 @@ class CompiledSupervisor:
         if not self._ptr:
             raise ValueError("CompiledSupervisor: ems_controller_init refused the settings")
         self._nmpc_ptr = lib.ems_controller_nmpc(self._ptr)
+        # the NMPC's timings (info prep_ms, feedback_ms) through its hook, as RTISolver's: the
+        # C core reads no clock itself
+        lib.ems_set_clock(self._nmpc_ptr, ctypes.cast(lib.ems_clock_monotonic_ms, ctypes.c_void_p))
         self._info = controller_c.InfoC()
         self._x, self._u = np.zeros(NX), np.zeros(NU)
         self._call = (lib.ems_controller_step, self._x.ctypes.data, self._u.ctypes.data,
@@ -182,6 +195,10 @@ class CompiledSupervisor:
         self.events_: list[Event] = []
         self._notes: list[dict] = []
         self._k, self._first, self._pending = 0, True, False
+        self._v_set = (
+            self.nmpc.cfg.v_min_cell_v if self._margin is None else self._margin.v_min_base
+        )
+        self._v_next = None
         self._mode = 0
 
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
@@ -221,6 +238,8 @@ class CompiledSupervisor:
         self._x[:] = x if x.shape == (NX,) else np.nan
         if self._spikes is not None:
             self._spike()
+        if self._margin is not None:
+            self._voltage_margin()
         self._reference = reference
         fn, px, pu, pi = self._call
         w0 = time.perf_counter()
@@ -230,6 +249,8 @@ class CompiledSupervisor:
         self._record(t, faults)
         if self._info.primary_ran:
             self._k, self._pending = self._k + 1, False
+            if self._v_next is not None:
+                self._v_set, self._v_next = self._v_next, None
         return self._u.copy(), self._info_dict(t, faults, wall_ms)
 
     def _spike(self) -> None:
@@ -243,6 +264,15 @@ class CompiledSupervisor:
         if not self._pending and self._k >= offset and (self._k - offset) % every == 0:
             self.lib.ems_controller_inject_latency(self._ptr, extra)
             self._pending = True
+
+    def _voltage_margin(self) -> None:
+        """VoltageMargin's limit: the base + the observer's margin, set again (for the NMPC's
+        next step) when it moved by more than 0.1 mV from the one in force."""
+        base = self._margin.v_min_base
+        target = base + self._margin.observer.margin_v
+        if math.isfinite(base) and abs(target - self._v_set) > 1e-4:
+            self.lib.ems_controller_set_v_min_cell_v(self._ptr, target)
+            self._v_next = target
 
     def _faults(self) -> list[str]:
         """The period's faults by name, in the Supervisor's order (the estimate's first)."""
@@ -298,10 +328,11 @@ class CompiledSupervisor:
         if ci.held_last_command:
             status += ";held_last_command"
         ran = bool(ci.primary_ran)
+        solve_ms = ni.prep_ms + ni.feedback_ms if ran else 0.0  # the NMPC's step (its hook)
         info = {
             "status": status, "ok": status == "ok", "mode": mode, "faults": ",".join(faults),
-            "solve_ms": wall_ms if ran else math.nan, "nmpc_ms": ci.nmpc_ms,
-            "step_ms": ci.step_ms, "supervisor_ms": wall_ms, "latency_s": ci.latency_s,
+            "solve_ms": solve_ms if ran else math.nan, "nmpc_ms": ci.nmpc_ms,
+            "step_ms": ci.step_ms, "supervisor_ms": wall_ms - solve_ms, "latency_s": ci.latency_s,
             "deadline_miss": bool(ci.deadline_miss), "injected_latency_ms": ci.injected_ms,
             "ref_offset_m": np.array(ci.offset_m[:]), "nmpc_status": self._nmpc_status(),
             "iterations": ni.iterations if ran else np.nan, "cost": ni.cost if ran else np.nan,
@@ -310,6 +341,9 @@ class CompiledSupervisor:
         if ran and (math.isfinite(ncfg.v_min_cell_v) or math.isfinite(ncfg.i_max_a)):
             info.update(battery_slack_v=ni.slack_v, battery_slack_a=ni.slack_i,
                         v_cell_plan_min=ni.v_cell_plan)  # fmt: skip
+        if ran and self._margin is not None:  # VoltageMargin's report
+            base = self._margin.v_min_base
+            info["voltage_margin_v"] = self._v_set - base if math.isfinite(base) else 0.0
         if ci.plan:
             X, _ = self.nmpc._plan_views(self._plan())
             info["predicted_x"] = X

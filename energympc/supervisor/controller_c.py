@@ -155,9 +155,17 @@ class InfoC(ctypes.Structure):
                 *_d("z_ref_m"), ("offset_m", _D * 3)]  # fmt: skip
 
 
+_LIBS: dict[str, ctypes.CDLL] = {}
+
+
 def functions(ocp, pieces: int) -> ctypes.CDLL:
-    """The controller's library with the argument and result types of its entry points."""
-    lib = ctypes.CDLL(str(build_library(ocp, pieces)))
+    """The controller's library with the argument and result types of its entry points
+    (loaded once per process and path)."""
+    so = str(build_library(ocp, pieces))
+    lib = _LIBS.get(so)
+    if lib is not None:
+        return lib
+    lib = _LIBS[so] = ctypes.CDLL(so)
     vp, d, i, sz = ctypes.c_void_p, ctypes.c_double, ctypes.c_int, ctypes.c_size_t
     sig = {
         "ems_controller_workspace_size": ([], sz),
@@ -165,9 +173,11 @@ def functions(ocp, pieces: int) -> ctypes.CDLL:
         "ems_controller_reset": ([vp, d, vp], None),
         "ems_controller_step": ([vp, d, vp, vp, vp], i),
         "ems_controller_inject_latency": ([vp, d], None),
+        "ems_controller_set_v_min_cell_v": ([vp, d], None),
         "ems_controller_nmpc": ([vp], vp),
         "ems_controller_deadline_misses": ([vp], i),
         "ems_plan": ([vp], vp),
+        "ems_set_clock": ([vp, vp], None),
         "ems_controller_binding_config_size": ([], sz),
         "ems_controller_binding_info_size": ([], sz),
     }

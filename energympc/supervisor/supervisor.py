@@ -15,6 +15,7 @@ from functools import partial
 import numpy as np
 
 from ..control.delay import DelayCompensator
+from ..control.pid import CascadedPID
 from ..control.reference import Reference
 from ..errors import FLIGHT_ERRORS, exception_record
 from ..solvers import battery_c
@@ -22,6 +23,7 @@ from ..vehicle.model import IDF, NX, hover_trim
 from ..vehicle.model import param_vector as _param_vector
 from ..vehicle.parameters import Constraints, Params, load_constraints
 from .checks import BatteryCheck, EstimateCheck, PlanCheck, PrimaryCheck
+from .compiled import CompiledSupervisor, unwrap
 from .config import (
     CLOCK_CHOICES,
     CLOCKS,
@@ -78,6 +80,13 @@ class Supervisor:
     exceptions (with traceback). The numeric work of a period runs in two compiled calls
     (:mod:`.kernels`); ``compiled=False`` calls the same CasADi functions instead (slower).
 
+    What flies: when the primary is the embedded RTI NMPC (latency spikes and the battery
+    estimate's voltage margin around it allowed) and the fallback the cascaded PID, on the
+    "model" clock, each run is flown by the C entry point ``ems_controller_step``
+    (:class:`.compiled.CompiledSupervisor`: the same flight, bit for bit); any other primary,
+    clock or fault wrapper, or ``c_entry=False``, flies this Python composition of the same C
+    parts (``c_entry=True``: the C entry point or an error).
+
     The deadline clock: by default (``config.clock == "model"``) a step's computation time is
     modelled from its own work (:meth:`SupervisorConfig.modelled_primary_ms`), so a flight does
     not depend on the host; "wall" / "cpu" measure it on the host; ``clock`` (a callable
@@ -99,10 +108,13 @@ class Supervisor:
         config: SupervisorConfig | None = None,
         clock=None,
         compiled: bool | None = None,
+        c_entry: bool | None = None,
     ):
         self.primary, self.fallback = primary, fallback
+        self.params, self.c_entry = params, c_entry
+        self._c = None  # the C entry point flying this run (see reset), or None
         self.cfg = cfg = config or SupervisorConfig()
-        c = constraints or load_constraints()
+        self.constraints = c = constraints or load_constraints()
         self.lo, self.hi = np.asarray(c.u_lower, float), np.asarray(c.u_upper, float)
         self.z_max_m = c.z_max_m
         self.pv = _param_vector(params)
@@ -136,7 +148,29 @@ class Supervisor:
         self._exceptions: dict = {}  # (where, traceback) -> Event
 
     # ----------------------------------------------------------------------------------------
+    def _c_entry_point(self):
+        """The C entry point that flies the run (:class:`.compiled.CompiledSupervisor`, built
+        from the primary's tuning now), or None when this composition flies it."""
+        if self.c_entry is False or self.clock is not None or not self.kernels.pre.compiled:
+            return None
+        if type(self.fallback) is not CascadedPID or "step" in vars(self.fallback):
+            return None  # (a PID of another kind, or one whose step was replaced)
+        try:
+            unwrap(self.primary)
+            return CompiledSupervisor(self.primary, self.fallback, self.params,
+                                      self.constraints, self.cfg)  # fmt: skip
+        except (ValueError, RuntimeError):  # not a primary the C flies, or no compiler
+            if self.c_entry:
+                raise
+            return None
+
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        self._reset_python(x0, t0)
+        self._c = self._c_entry_point()
+        if self._c is not None:
+            self._c.reset(x0, t0)
+
+    def _reset_python(self, x0: np.ndarray, t0: float) -> None:
         if self._restore:
             self.primary.update_tuning(**self._restore)
             self._restore = {}
@@ -149,11 +183,16 @@ class Supervisor:
 
     @property
     def mode(self) -> str:
-        return self.modes.mode
+        return self.modes.mode if self._c is None else self._c.mode
 
     @property
     def deadline_misses(self) -> int:
-        return self._deadline_misses
+        return self._deadline_misses if self._c is None else self._c.deadline_misses
+
+    @property
+    def flies_c(self) -> bool:
+        """The run is flown by the C entry point (:meth:`reset` decided)."""
+        return self._c is not None
 
     @property
     def v_min_cell_v(self) -> float:
@@ -163,12 +202,14 @@ class Supervisor:
     def events(self, t_now: float | None = None) -> list[dict]:
         """Fallback periods: start, reason, duration (open ones measured up to ``t_now``); and
         the unexpected exceptions of controller steps (mode ``"exception"``, with traceback)."""
+        if self._c is not None:
+            return self._c.events(t_now)
         evs = self.modes.events + list(self._exceptions.values())
         return [e.as_dict(t_now) for e in sorted(evs, key=lambda e: e.t_s)]
 
     def notes(self) -> list[dict]:
         """Reference events: clamped below-ground references, battery-reserve landing."""
-        return list(self.shaper.notes)
+        return list(self.shaper.notes) if self._c is None else self._c.notes()
 
     def landing_time_s(self, x: np.ndarray) -> float:
         """Duration [s] of a hold-and-land from state ``x``."""
@@ -181,6 +222,8 @@ class Supervisor:
 
     # ----------------------------------------------------------------------------------------
     def step(self, t: float, x_meas: np.ndarray, reference: Reference):
+        if self._c is not None:
+            return self._c.step(t, x_meas, reference)
         if self.cfg.preflight_init and not self._initialised:
             self._preflight(t, x_meas, reference)
         own0 = time.perf_counter()
