@@ -1,7 +1,10 @@
 """energympc export-c: the C99 project builds warning-free (-std=c99 -Wall -Wextra -Werror
 -pedantic), its example flies the benchmark case to within 1 cm, and its CSV is the Python
 controller's closed loop (the same C through the binding, the plant stepped by the simulator)
-to 1e-9; cross-compiled for aarch64 and run under qemu-user, the same CSV to 1e-9."""
+to 1e-9; cross-compiled for aarch64 and run under qemu-user, the same CSV to 1e-9. The
+supervised controller's entry point, built from the exported files for x86-64 and for aarch64
+(under qemu-user), replays flights of relocate_2m, yaw_90 and relocate_2m_wind with injected
+latency and NaN estimates: the commands, release times and modes of the flight to 1e-9."""
 
 import shutil
 import subprocess
@@ -11,6 +14,7 @@ import pandas as pd
 import pytest
 
 from energympc.cli import main
+from energympc.solvers.library import STRICT_FLAGS as STRICT
 from energympc.vehicle.model import INPUT_NAMES, STATE_NAMES
 
 COLS = ["t_s", *STATE_NAMES, *INPUT_NAMES, "current_a", "voltage_v"]
@@ -93,16 +97,23 @@ def test_example_flies_case_and_matches_python_loop(x86_csv):
     assert np.max(np.abs(py[COLS].to_numpy() - c[COLS].to_numpy())) < 1e-9
 
 
-def test_aarch64_under_qemu_matches_x86(project, x86_csv, tmp_path):
+@pytest.fixture(scope="module")
+def arm_project(project, x86_csv, tmp_path_factory):
+    """The project cross-built for aarch64 (static), and the cross compiler and qemu-user."""
     cc, qemu = shutil.which("aarch64-linux-gnu-gcc"), shutil.which("qemu-aarch64")
     if cc is None or qemu is None:
         pytest.skip("cross tools absent (.ci/run installs gcc-aarch64-linux-gnu, qemu-user)")
-    d = tmp_path / "arm"
-    shutil.copytree(project, d, ignore=shutil.ignore_patterns("*.o", "example_closed_loop",
-                                                              "*.csv"))  # fmt: skip
+    d = tmp_path_factory.mktemp("arm") / "arm"
+    shutil.copytree(project, d, ignore=shutil.ignore_patterns("*.o", "*.a", "example_closed_loop",
+                                                              "example_ekf", "*.csv"))  # fmt: skip
     build = subprocess.run(["make", "-C", str(d), f"CC={cc}", "LDFLAGS=-static"],
                            capture_output=True, text=True)  # fmt: skip
     assert build.returncode == 0, build.stderr
+    return d, cc, qemu
+
+
+def test_aarch64_under_qemu_matches_x86(arm_project, x86_csv):
+    d, cc, qemu = arm_project
     _assert_supervisor_archive(d)
     info = subprocess.run(["file", str(d / "example_closed_loop")], capture_output=True,
                           text=True)  # fmt: skip
@@ -119,3 +130,77 @@ def test_export_c_bad_params_file_is_input_error(tmp_path, capsys):
     bad.write_text("mass_kg: [1, 2\n")
     assert main(["export-c", str(tmp_path / "out"), "--params", str(bad)]) == 2
     assert "bad.yaml" in capsys.readouterr().err
+
+
+# ---- the supervised controller's entry point (ems_controller_step) -------------------------
+REPLAYED = ("relocate_2m", "yaw_90", "relocate_2m_wind")
+NMPC_OBJ = ("ems_model.o", "riccati.o", "qp.o", "rti.o", "ems_platform.o")
+
+
+@pytest.fixture(scope="module")
+def traces(tmp_path_factory):
+    """Flights of the C entry point through its Python binding (the Python Supervisor's flights
+    bit for bit: tests/test_controller_c.py), 30 ms latency spikes every 10th solve and a NaN
+    estimate every 7th period injected, recorded for the replay (replay_controller.c)."""
+    from energympc.simulation import simulate
+    from energympc.simulation.faults import LatencySpikes, NonFiniteMeasurement
+    from energympc.simulation.manoeuvres import get_manoeuvre
+    from energympc.supervisor.build import build_nmpc
+    from energympc.supervisor.compiled import build_compiled
+    from energympc.vehicle.parameters import load_constraints, load_params
+
+    params, constraints = load_params(), load_constraints()
+    nmpc, d, out = build_nmpc(params, constraints), tmp_path_factory.mktemp("traces"), []
+    for name in REPLAYED:
+        man = get_manoeuvre(name)
+        sup = build_compiled(params, constraints, LatencySpikes(nmpc, extra_ms=30.0, every=10))
+        sup.record_trace()
+        res = simulate(
+            sup,
+            man.reference(),
+            man.duration_s,
+            params,
+            x0=man.x0(params),
+            wind=man.wind_model(),
+            measure=NonFiniteMeasurement(every=7),
+            seed=1,
+        )
+        assert sup.deadline_misses > 0 and (res.controls["mode"] == "fallback").any()
+        sup.trace.write(d / f"{name}.cfg", d / f"{name}.bin")
+        out.append((d / f"{name}.cfg", d / f"{name}.bin"))
+    return out
+
+
+def _replay(cmd, cwd, traces) -> None:
+    """Each recorded flight replayed by the exported controller: the same commands, release
+    times and modes (to 1e-9), the same reference requests."""
+    for cfg, trace in traces:
+        run = subprocess.run([*cmd, str(cfg), str(trace)], cwd=cwd, capture_output=True,
+                             text=True, timeout=600)  # fmt: skip
+        assert run.returncode == 0, run.stdout + run.stderr
+        words = run.stdout.split()
+        got = dict(zip(words[0::2], words[1::2], strict=True))
+        assert int(got["periods"]) == 250, trace
+        assert float(got["max_u_diff"]) <= 1e-9 and float(got["max_latency_diff"]) <= 1e-9, got
+        assert got["mode_mismatches"] == "0" and got["reference_mismatches"] == "0", got
+
+
+def _build_replay(d, cc, *extra):
+    from energympc.solvers.library import _static
+
+    (d / "replay_controller.c").write_text(_static("replay_controller.c"))
+    build = subprocess.run([cc, *STRICT.split(), "-O2", *extra, "replay_controller.c",
+                            "libenergympc_supervisor.a", *NMPC_OBJ, "-lm", "-o", "replay"],
+                           cwd=d, capture_output=True, text=True)  # fmt: skip
+    assert build.returncode == 0, build.stderr
+
+
+def test_exported_controller_replays_the_flights(project, x86_csv, traces):
+    _build_replay(project, "gcc")
+    _replay(["./replay"], project, traces)
+
+
+def test_exported_controller_replays_the_flights_on_aarch64_under_qemu(arm_project, traces):
+    d, cc, qemu = arm_project
+    _build_replay(d, cc, "-static")
+    _replay([qemu, "./replay"], d, traces)

@@ -23,6 +23,7 @@ import ctypes
 import dataclasses
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -167,6 +168,7 @@ class CompiledSupervisor:
         if self._margin is not None:  # the run starts at the base limit (VoltageMargin.reset)
             _set(cc, {"nmpc_v_min_cell_v": self._margin.v_min_base})
         self._reference: Reference | None = None
+        self.trace: Trace | None = None  # record_trace(): the runs' inputs for a replay
         self._ref_fn = controller_c.REFERENCE_FN(self._sample)  # kept: the C holds its address
         cc.reference = self._ref_fn
         self._mem = ctypes.create_string_buffer(lib.ems_controller_workspace_size() + 8)
@@ -189,7 +191,10 @@ class CompiledSupervisor:
     def _sample(self, _user, n: int, times, rows) -> None:
         """The reference hook: ``n`` rows of the reference at ``times`` into ``rows``."""
         t = np.ctypeslib.as_array(times, (n,)).copy()
-        np.ctypeslib.as_array(rows, (n, 13))[...] = self._reference.states(t)[:, :13]
+        out = np.ctypeslib.as_array(rows, (n, 13))
+        out[...] = self._reference.states(t)[:, :13]
+        if self.trace is not None:
+            self.trace.calls.append((t, out.copy()))
 
     def _new_run(self) -> None:
         self.events_: list[Event] = []
@@ -205,6 +210,8 @@ class CompiledSupervisor:
         x0 = np.ascontiguousarray(x0, float)
         self._new_run()
         keep = x0.shape == (NX,)
+        if self.trace is not None:
+            self.trace = Trace(bytes(self._c), t0, x0 if keep else None)
         self.lib.ems_controller_reset(self._ptr, float(t0), x0.ctypes.data if keep else None)
 
     @property
@@ -236,15 +243,17 @@ class CompiledSupervisor:
     def step(self, t: float, x_meas: np.ndarray, reference: Reference):
         x = np.asarray(x_meas, float).reshape(-1)
         self._x[:] = x if x.shape == (NX,) else np.nan
-        if self._spikes is not None:
-            self._spike()
-        if self._margin is not None:
-            self._voltage_margin()
+        extra = self._spike() if self._spikes is not None else 0.0
+        v_min = self._voltage_margin() if self._margin is not None else None
         self._reference = reference
+        if self.trace is not None:
+            self.trace.calls = []
         fn, px, pu, pi = self._call
         w0 = time.perf_counter()
         self._mode = fn(self._ptr, float(t), px, pu, pi)
         wall_ms = (time.perf_counter() - w0) * 1e3
+        if self.trace is not None:
+            self.trace.period(t, self._x, extra, v_min, self._u, self._info)
         faults = self._faults()
         self._record(t, faults)
         if self._info.primary_ran:
@@ -253,7 +262,7 @@ class CompiledSupervisor:
                 self._v_set, self._v_next = self._v_next, None
         return self._u.copy(), self._info_dict(t, faults, wall_ms)
 
-    def _spike(self) -> None:
+    def _spike(self) -> float:
         """LatencySpikes' schedule on the primary's calls (k counts them: the pre-flight solve
         is the first; a period without a finite estimate makes none): every ``every``-th from
         ``offset`` is ``extra_ms`` late, injected until the C's primary step takes it."""
@@ -264,8 +273,10 @@ class CompiledSupervisor:
         if not self._pending and self._k >= offset and (self._k - offset) % every == 0:
             self.lib.ems_controller_inject_latency(self._ptr, extra)
             self._pending = True
+            return extra
+        return 0.0
 
-    def _voltage_margin(self) -> None:
+    def _voltage_margin(self) -> float | None:
         """VoltageMargin's limit: the base + the observer's margin, set again (for the NMPC's
         next step) when it moved by more than 0.1 mV from the one in force."""
         base = self._margin.v_min_base
@@ -273,6 +284,13 @@ class CompiledSupervisor:
         if math.isfinite(base) and abs(target - self._v_set) > 1e-4:
             self.lib.ems_controller_set_v_min_cell_v(self._ptr, target)
             self._v_next = target
+            return target
+        return None
+
+    def record_trace(self) -> None:
+        """Record the next run's inputs and outputs (:class:`Trace`, in ``trace`` from the
+        reset on) for ``replay_controller.c``."""
+        self.trace = Trace(bytes(self._c), 0.0, None)
 
     def _faults(self) -> list[str]:
         """The period's faults by name, in the Supervisor's order (the estimate's first)."""
@@ -357,6 +375,32 @@ class CompiledSupervisor:
         ptr = self.lib.ems_plan(self._nmpc_ptr)
         nw = self.nmpc.ocp.nw
         return np.ctypeslib.as_array(ctypes.cast(ptr, ctypes.POINTER(ctypes.c_double)), (nw,))
+
+
+class Trace:
+    """A run of the C entry point as ``replay_controller.c`` reads it: the config's bytes, and
+    (doubles) t0, x0, then per period t, x_meas, the latency injected, the cell-voltage limit
+    set, the reference requests (times and the rows served) and what it answered (u,
+    latency_s, mode)."""
+
+    def __init__(self, config: bytes, t0: float, x0: np.ndarray | None):
+        self.config = config
+        self.values = [float(t0), float(x0 is not None), *(np.zeros(NX) if x0 is None else x0)]
+        self.rows: list[list[float]] = []
+        self.calls: list = []
+
+    def period(self, t, x, extra_ms, v_min, u, info) -> None:
+        row = [float(t), *x.tolist(), float(extra_ms), float(v_min is not None),
+               0.0 if v_min is None else float(v_min), float(len(self.calls))]  # fmt: skip
+        for times, rows in self.calls:
+            row += [float(len(times)), *times.tolist(), *rows.ravel().tolist()]
+        self.rows.append(row + [*u.tolist(), info.latency_s, float(info.mode)])
+
+    def write(self, config_path, trace_path) -> None:
+        """The config's bytes and the trace's doubles (native byte order) to the two paths."""
+        Path(config_path).write_bytes(self.config)
+        flat = [*self.values, float(len(self.rows))] + [v for r in self.rows for v in r]
+        Path(trace_path).write_bytes(np.asarray(flat, float).tobytes())
 
 
 def build_compiled(params: Params, constraints: Constraints, primary, *,
