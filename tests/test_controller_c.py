@@ -1,10 +1,11 @@
 """The supervised controller's C entry point (ems_controller_step, energympc.supervisor.compiled)
 flies what the Python Supervisor's composition flies: on relocate_2m, yaw_90 and
-relocate_2m_wind, nominal, with injected latency spikes and with NaN state estimates, on the
-low-SOC flights that start the landings, and under the battery estimate's voltage margin, the
-closed loops (plant states, commands, release times), the modes, the statuses, the fallback
-events and the notes are the same (to 1e-9; they are bit for bit). The Supervisor flies its runs
-through the C entry point whenever it can, and its own composition otherwise."""
+relocate_2m_wind, nominal, with injected latency spikes, with NaN state estimates and with
+failing solves, on the low-SOC flights that start the landings, and under the battery
+estimate's voltage margin, the closed loops (plant states, commands, release times), the modes,
+the statuses, the fallback events and the notes are the same (to 1e-9; they are bit for bit).
+The Supervisor flies its runs through the C entry point whenever it can, and its own
+composition otherwise."""
 
 import shutil
 
@@ -50,6 +51,9 @@ def _fly(builder, nmpc, name, fault=None, soc=None, duration=None, reference=Non
     # (its own NMPC: a margin leaves its last limit in the NMPC's tuning after a flight)
     primary = VoltageMargin(build_nmpc(P, C), battery) if observer else nmpc
     primary = LatencySpikes(primary, extra_ms=30.0, every=10) if fault == "latency" else primary
+    if fault == "fail":  # (as energympc run wraps them: failures outside the spikes)
+        primary = FailingSolver(LatencySpikes(primary, 30.0, 25), every=6, t_start_s=1.0,
+                                t_end_s=1.3)  # fmt: skip
     sup = builder(P, C, primary, config=SupervisorConfig(**cfg))
     measure = NonFiniteMeasurement(every=7) if fault == "nan" else None
     duration = duration or man.duration_s
@@ -79,7 +83,7 @@ def _same(nmpc, name, builder=build_compiled, **kw):
 
 
 @pytest.mark.parametrize("name", ["relocate_2m", "yaw_90", "relocate_2m_wind"])
-@pytest.mark.parametrize("fault", [None, "latency", "nan"])
+@pytest.mark.parametrize("fault", [None, "latency", "nan", "fail"])
 def test_c_entry_point_flies_the_python_supervisor(nmpc, name, fault):
     res, sup, _ = _same(nmpc, name, fault=fault)
     modes = res.controls["mode"].to_numpy()
@@ -89,6 +93,9 @@ def test_c_entry_point_flies_the_python_supervisor(nmpc, name, fault):
         assert (modes == "fallback").any() and sup.events(5.0)
     if fault == "latency":
         assert sup.deadline_misses >= 20
+    if fault == "fail":
+        failed = [s for s in res.steps if s["nmpc_status"] == "injected_solver_failure"]
+        assert len(failed) > 15 and all(s["mode"] == "fallback" for s in failed)
 
 
 def test_c_entry_point_lands_on_low_voltage_and_clamps(nmpc):
@@ -117,11 +124,12 @@ def test_the_supervisor_flies_the_c_entry_point_under_the_voltage_margin(nmpc):
 
 def test_the_supervisor_keeps_its_composition_for_what_the_c_does_not_fly(nmpc):
     man = get_manoeuvre("hover")
-    for primary, kw in ((FailingSolver(nmpc, every=3), {}), (nmpc, {"clock": lambda: 0.0})):
+    for primary, kw in ((FailingSolver(FailingSolver(nmpc, every=3), every=2), {}),
+                        (nmpc, {"clock": lambda: 0.0})):  # fmt: skip
         sup = build_supervised(P, C, primary, **kw)
         simulate(sup, man.reference(), 0.1, P, x0=man.x0(P))
         assert not sup.flies_c
     with pytest.raises(ValueError, match="embedded RTI NMPC"):
-        build_compiled(P, C, FailingSolver(nmpc, every=3))
+        build_compiled(P, C, BelowGround(nmpc))  # (not a controller the C flies)
     with pytest.raises(ValueError, match="clock"):
         build_compiled(P, C, nmpc, config=SupervisorConfig(clock="wall"))

@@ -4,7 +4,7 @@ controller's closed loop (the same C through the binding, the plant stepped by t
 to 1e-9; cross-compiled for aarch64 and run under qemu-user, the same CSV to 1e-9. The
 supervised controller's entry point, built from the exported files for x86-64 and for aarch64
 (under qemu-user), replays flights of relocate_2m, yaw_90 and relocate_2m_wind with injected
-latency and NaN estimates: the commands, release times and modes of the flight to 1e-9."""
+latency, failed solves and NaN estimates: the commands, release times and modes to 1e-9."""
 
 import shutil
 import subprocess
@@ -140,10 +140,11 @@ NMPC_OBJ = ("ems_model.o", "riccati.o", "qp.o", "rti.o", "ems_platform.o")
 @pytest.fixture(scope="module")
 def traces(tmp_path_factory):
     """Flights of the C entry point through its Python binding (the Python Supervisor's flights
-    bit for bit: tests/test_controller_c.py), 30 ms latency spikes every 10th solve and a NaN
-    estimate every 7th period injected, recorded for the replay (replay_controller.c)."""
+    bit for bit: tests/test_controller_c.py), 30 ms latency spikes every 10th solve, a failed
+    solve every 13th and a NaN estimate every 7th period injected, recorded for the replay
+    (replay_controller.c)."""
     from energympc.simulation import simulate
-    from energympc.simulation.faults import LatencySpikes, NonFiniteMeasurement
+    from energympc.simulation.faults import FailingSolver, LatencySpikes, NonFiniteMeasurement
     from energympc.simulation.manoeuvres import get_manoeuvre
     from energympc.supervisor.build import build_nmpc
     from energympc.supervisor.compiled import build_compiled
@@ -153,7 +154,8 @@ def traces(tmp_path_factory):
     nmpc, d, out = build_nmpc(params, constraints), tmp_path_factory.mktemp("traces"), []
     for name in REPLAYED:
         man = get_manoeuvre(name)
-        sup = build_compiled(params, constraints, LatencySpikes(nmpc, extra_ms=30.0, every=10))
+        faulty = FailingSolver(LatencySpikes(nmpc, extra_ms=30.0, every=10), every=13)
+        sup = build_compiled(params, constraints, faulty)
         sup.record_trace()
         res = simulate(
             sup,
@@ -166,6 +168,7 @@ def traces(tmp_path_factory):
             seed=1,
         )
         assert sup.deadline_misses > 0 and (res.controls["mode"] == "fallback").any()
+        assert any(s["nmpc_status"] == "injected_solver_failure" for s in res.steps)
         sup.trace.write(d / f"{name}.cfg", d / f"{name}.bin")
         out.append((d / f"{name}.cfg", d / f"{name}.bin"))
     return out

@@ -49,6 +49,8 @@ struct ems_controller {
   int has_prev_plan;
   double prev_t[NODES], prev_p[3 * NODES]; /* the last finite plan: times, positions */
   double inject_ms;
+  int fail_now; /* this period's NMPC step is failed (ems_controller_inject_failure) */
+  double u_failed[NU];
   double v_min_now, v_min_next; /* the NMPC's cell-voltage limit, and one set for its next step */
   int has_v_min_next;
   double now_t, now_row[NR]; /* the reference at the last safe(), before the clamp */
@@ -84,6 +86,7 @@ size_t ems_controller_workspace_size(void) {
 const ems_nmpc *ems_controller_nmpc(const ems_controller *c) { return c->nmpc; }
 int ems_controller_deadline_misses(const ems_controller *c) { return c->deadline_misses; }
 void ems_controller_inject_latency(ems_controller *c, double extra_ms) { c->inject_ms += extra_ms; }
+void ems_controller_inject_failure(ems_controller *c) { c->fail_now = 1; }
 void ems_controller_set_v_min_cell_v(ems_controller *c, double v_min_cell_v) {
   c->v_min_next = v_min_cell_v;
   c->has_v_min_next = 1;
@@ -179,6 +182,7 @@ ems_controller *ems_controller_init(void *buffer, size_t size, const ems_control
 
 void ems_controller_reset(ems_controller *c, double t0, const double *x0) {
   const ems_controller_config *g = &c->cfg;
+  int k;
   ems_modes_reset(&c->modes);
   ems_shaper_reset(&c->shaper);
   c->has_prev_plan = 0;
@@ -187,6 +191,8 @@ void ems_controller_reset(ems_controller *c, double t0, const double *x0) {
   c->initialised = 0;
   c->now_valid = 0;
   c->inject_ms = 0.0;
+  c->fail_now = 0;
+  for (k = 0; k < NU; ++k) c->u_failed[k] = NAN;
   c->check_filled = 0;
   ems_history_reset(&c->comp.history, g->u_trim);
   ems_reset(c->nmpc);
@@ -322,7 +328,7 @@ static void post(ems_controller *c, const double *x, int plan, double horizon) {
   copy(c->pu_last, ems_history_last(&c->comp.history), NU);
   c->horizon = horizon;
   if (plan) {
-    copy(c->pu, ems_u0(c->nmpc), NU);
+    copy(c->pu, c->fail_now ? c->u_failed : ems_u0(c->nmpc), NU);
     for (k = 0; k < NODES; ++k) {
       const double *xk = w + k * (EMS_NX + NU);
       for (i = 0; i < NXP; ++i) c->X[k * NXP + i] = i < EMS_NX ? xk[i] : 0.0;
@@ -390,7 +396,9 @@ static int solve_primary(ems_controller *c, double t, const double *x, const dou
     limit = ems_battery_check(&c->batt, landing, x[EMS_ISOC], soc_plan, 1, t1 - t0, c->v,
                               NODES + 2, o);
   }
-  faults = ems_check_primary(&c->check, elapsed, ni->fly, ems_u0(c->nmpc), plan_kind, z, tilt);
+  faults = ems_check_primary(&c->check, elapsed, ni->fly && !c->fail_now,
+                             c->fail_now ? c->u_failed : ems_u0(c->nmpc), plan_kind, z, tilt);
+  info->injected_failure = c->fail_now;
   if (faults & EMS_FAULT_DEADLINE_MISS) ++c->deadline_misses;
   if (!plan) { /* the general path: the voltages only when the decision needs them */
     limit = ems_battery_limits(&c->batt, landing, x[EMS_ISOC], NAN, 0, 0.0, NAN, o);
@@ -555,6 +563,7 @@ int ems_controller_step(ems_controller *c, double t, const double *x_meas, doubl
     plan_positions(c, info->t_hat, c->prev_t, c->prev_p);
     c->has_prev_plan = 1;
   }
+  c->fail_now = 0; /* (an injected failure is this period's only) */
   info->mode = c->modes.mode;
   info->step_ms = step_ms;
   info->latency_s = latency_ms * 1e-3;

@@ -141,6 +141,7 @@ typedef struct {
   int landing_limit;   /* EMS_BATT_* that started hold-and-land now (0: none) */
   double soc_predicted_pct, v_cell_predicted_v; /* its note's numbers */
   int clamp_note;      /* the reference's clamp started to bite now */
+  int injected_failure; /* the NMPC's step was failed by ems_controller_inject_failure */
   double z_ref_m;      /* the reference's NED z then [m] */
   double offset_m[3];  /* the integrator's reference shift [m] */
 } ems_controller_info;
@@ -165,6 +166,10 @@ int ems_controller_step(ems_controller *c, double t, const double *x_meas, doubl
 /* Fault injection (energympc.simulation.faults.LatencySpikes): the next NMPC step is reported
  * extra_ms later than it was. */
 void ems_controller_inject_latency(ems_controller *c, double extra_ms);
+
+/* Fault injection (energympc.simulation.faults.FailingSolver): this period's NMPC step, when
+ * it runs, is discarded: reported failed, its command NaN (its plan is checked as it is). */
+void ems_controller_inject_failure(ems_controller *c);
 
 /* The NMPC's loaded-cell-voltage limit [V] from its next step on (its QP rows, and the cap of
  * the fallback's throttle from then; energympc.simulation.battery_estimate.VoltageMargin: the

@@ -1,5 +1,5 @@
 /* replay_controller.c - the exported supervised controller (energympc_controller.h) replayed on
- * a recorded flight: every control period's time, state estimate, injected latency and
+ * a recorded flight: every control period's time, state estimate, injected latency and failure,
  * cell-voltage limit, and every reference request's times and rows, as a flight of the Python
  * binding (energympc.supervisor.compiled) recorded them; the commands, release times and modes
  * compared with the recorded ones. So that the exported C, built for another target (aarch64
@@ -8,7 +8,7 @@
  *
  * argv: config.bin (the ems_controller_config's bytes; its two pointers are set here)
  *       trace.bin  (doubles: t0, has_x0, x0 (EMS_CTRL_NX), periods, then each period: t,
- *                  x_meas (EMS_CTRL_NX), inject_ms, has_v_min, v_min, calls, each call: n,
+ *                  x_meas (EMS_CTRL_NX), inject_ms, failed, has_v_min, v_min, calls, each: n,
  *                  times (n), rows (n EMS_SHAPE_NREF); then u (EMS_CTRL_NU), latency_s, mode)
  * stdout: "periods P max_u_diff D max_latency_diff L mode_mismatches M reference_mismatches R"
  * Exit status 0 when it ran (the numbers say how well it matched), 2 on bad input. */
@@ -87,12 +87,13 @@ int main(int argc, char **argv) {
   periods = (long)tr[pos++];
   for (p = 0; p < periods; ++p) {
     double t, *x;
-    if (pos + 1 + EMS_CTRL_NX + 4 > trace_bytes / 8) return 2; /* (the trace ends early) */
+    if (pos + 1 + EMS_CTRL_NX + 5 > trace_bytes / 8) return 2; /* (the trace ends early) */
     t = tr[pos], x = tr + pos + 1;
     pos += 1 + EMS_CTRL_NX;
     if (tr[pos] != 0.0) ems_controller_inject_latency(c, tr[pos]);
-    if (tr[pos + 1] != 0.0) ems_controller_set_v_min_cell_v(c, tr[pos + 2]);
-    pos += 3;
+    if (tr[pos + 1] != 0.0) ems_controller_inject_failure(c);
+    if (tr[pos + 2] != 0.0) ems_controller_set_v_min_cell_v(c, tr[pos + 3]);
+    pos += 4;
     r.calls = (int)tr[pos++];
     r.next = 0;
     for (k = 0; k < r.calls && k < MAX_CALLS; ++k) {

@@ -41,28 +41,41 @@ from .shaping import landing_time_s
 _MODES = supervisor_c.MODES
 
 
+# the fault and margin wrappers the C flies, by the attributes they hold (the simulation layer,
+# energympc.simulation.faults and .battery_estimate, is above this one)
+_WRAPPERS = {"spikes": {"inner", "extra_ms", "every", "offset"},
+             "failing": {"inner", "every", "t_start_s", "t_end_s"},
+             "margin": {"inner", "observer", "v_min_base"}}  # fmt: skip
+
+
 def unwrap(primary) -> tuple:
-    """(the NMPC, (extra_ms, every, offset) of latency spikes around it or None, the voltage
-    margin around it or None): the wrappers the C flies, recognised by their attributes
-    (:class:`energympc.simulation.faults.LatencySpikes` outside
-    :class:`energympc.simulation.battery_estimate.VoltageMargin`, as ``energympc run`` wraps
-    them: the simulation layer is above this one). ValueError for anything else (another
-    wrapper, a solver or step replaced on the instance, scales still to be taken)."""
-    spikes = margin = None
+    """(the NMPC, the latency spikes around it (LatencySpikes: (extra_ms, every, offset)), the
+    failing solver (FailingSolver: (every, t_start_s, t_end_s)), the voltage margin
+    (VoltageMargin)), each None when absent: the wrappers the C flies, each at most once in any
+    order (``energympc run``: failures outside spikes outside the margin). ValueError for
+    anything else (another wrapper, a solver or step replaced on the instance, scales still to
+    be taken)."""
+    found = dict.fromkeys(_WRAPPERS)
+    for _ in range(len(_WRAPPERS)):
+        own = vars(primary)
+        kind = next((k for k, keys in _WRAPPERS.items() if keys <= own.keys()), None)
+        if kind is None or found[kind] is not None:
+            break
+        if kind == "spikes":
+            found[kind] = (own["extra_ms"], own["every"], own["offset"])
+        elif kind == "failing":
+            found[kind] = (own["every"], own["t_start_s"], own["t_end_s"])
+        else:
+            found[kind] = primary
+        primary = own["inner"]
     own = vars(primary)
-    if {"inner", "extra_ms", "every", "offset"} <= own.keys():
-        spikes, primary = (own["extra_ms"], own["every"], own["offset"]), own["inner"]
-        own = vars(primary)
-    if {"inner", "observer", "v_min_base"} <= own.keys():
-        margin, primary = primary, own["inner"]
-        own = vars(primary)
     solver = own.get("solver")
     if not own.get("_c_rti", False) or "step" in own or "step" in vars(solver):
         raise ValueError("CompiledSupervisor: expected the embedded RTI NMPC as primary "
                          "(NMPCController(solver='embedded', mode='rti'))")  # fmt: skip
     if primary.cfg.scales_pending:
         raise ValueError("CompiledSupervisor: expected the NMPC's scales set (its tuning)")
-    return primary, spikes, margin
+    return primary, found["spikes"], found["failing"], found["margin"]
 
 
 def _set(c, values: dict) -> None:
@@ -145,7 +158,7 @@ class CompiledSupervisor:
                  constraints: Constraints | None = None,
                  config: SupervisorConfig | None = None):  # fmt: skip
         self.primary, self.fallback = primary, fallback
-        self.nmpc, self._spikes, self._margin = unwrap(primary)
+        self.nmpc, self._spikes, self._failing, self._margin = unwrap(primary)
         self.cfg = cfg = config or SupervisorConfig()
         if cfg.clock != "model":
             raise ValueError(f"SupervisorConfig.clock: expected 'model' for the C supervisor, "
@@ -155,7 +168,8 @@ class CompiledSupervisor:
         self.pv = param_vector(params)
         self.u_trim = np.clip(fallback.u_trim, self.lo, self.hi)
         self.name = f"supervised {getattr(primary, 'name', 'nmpc')} (C)"
-        delay_s = params.input_delay_s if cfg.delay_s is None else float(cfg.delay_s)
+        self._delay_s = delay_s = (params.input_delay_s if cfg.delay_s is None
+                                   else float(cfg.delay_s))  # fmt: skip
         self.battery = BatteryCheck(params, cfg, self.u_trim, self.pv, self.lo[IDF])
         ocp = self.nmpc.ocp
         pieces = kernels_c.per_piece(delay_s, cfg.delay_max_step_s)
@@ -243,7 +257,7 @@ class CompiledSupervisor:
     def step(self, t: float, x_meas: np.ndarray, reference: Reference):
         x = np.asarray(x_meas, float).reshape(-1)
         self._x[:] = x if x.shape == (NX,) else np.nan
-        extra = self._spike() if self._spikes is not None else 0.0
+        extra, fail = self._inject(float(t))
         v_min = self._voltage_margin() if self._margin is not None else None
         self._reference = reference
         if self.trace is not None:
@@ -253,7 +267,7 @@ class CompiledSupervisor:
         self._mode = fn(self._ptr, float(t), px, pu, pi)
         wall_ms = (time.perf_counter() - w0) * 1e3
         if self.trace is not None:
-            self.trace.period(t, self._x, extra, v_min, self._u, self._info)
+            self.trace.period(t, self._x, extra, fail, v_min, self._u, self._info)
         faults = self._faults()
         self._record(t, faults)
         if self._info.primary_ran:
@@ -262,19 +276,31 @@ class CompiledSupervisor:
                 self._v_set, self._v_next = self._v_next, None
         return self._u.copy(), self._info_dict(t, faults, wall_ms)
 
-    def _spike(self) -> float:
-        """LatencySpikes' schedule on the primary's calls (k counts them: the pre-flight solve
-        is the first; a period without a finite estimate makes none): every ``every``-th from
-        ``offset`` is ``extra_ms`` late, injected until the C's primary step takes it."""
-        extra, every, offset = self._spikes
+    def _inject(self, t: float) -> tuple[float, bool]:
+        """(latency [ms], failure) the fault wrappers inject into this period's primary step,
+        on their schedules over the primary's calls (k counts them: the pre-flight solve is the
+        first, what they do to it not part of a period; a period without a finite estimate
+        makes none). LatencySpikes: every ``every``-th from ``offset`` is ``extra_ms`` late
+        (injected until the C's primary step takes it). FailingSolver: the ``every``-th calls
+        and those for times (the NMPC's, t + d) in [t_start_s, t_end_s) fail (this period's
+        step only: the next is scheduled again)."""
         if self._first and self.cfg.preflight_init and np.isfinite(self._x).all():
-            self._k += 1  # the pre-flight solve (its spike is not part of a period)
-        self._first = False
-        if not self._pending and self._k >= offset and (self._k - offset) % every == 0:
-            self.lib.ems_controller_inject_latency(self._ptr, extra)
-            self._pending = True
-            return extra
-        return 0.0
+            self._k += 1  # the pre-flight solve
+        self._first, k, extra, fail = False, self._k, 0.0, False
+        if self._spikes is not None:
+            ms, every, offset = self._spikes
+            if not self._pending and k >= offset and (k - offset) % every == 0:
+                self.lib.ems_controller_inject_latency(self._ptr, ms)
+                self._pending, extra = True, ms
+        if self._failing is not None:
+            every, t0, t1 = self._failing
+            t_hat = t + self._delay_s if self.cfg.delay_compensation else t
+            fail = every is not None and k % every == every - 1
+            if t0 is not None:
+                fail = fail or t0 <= t_hat < (math.inf if t1 is None else t1)
+            if fail:
+                self.lib.ems_controller_inject_failure(self._ptr)
+        return extra, fail
 
     def _voltage_margin(self) -> float | None:
         """VoltageMargin's limit: the base + the observer's margin, set again (for the NMPC's
@@ -310,6 +336,8 @@ class CompiledSupervisor:
         ci = self._info
         if not ci.primary_ran:
             return "skipped"
+        if ci.injected_failure:
+            return "injected_solver_failure"
         return "ok" if ci.nmpc.fly else STATUS.get(ci.nmpc_status, f"status_{ci.nmpc_status}")
 
     def _record(self, t: float, faults: list[str]) -> None:
@@ -379,9 +407,9 @@ class CompiledSupervisor:
 
 class Trace:
     """A run of the C entry point as ``replay_controller.c`` reads it: the config's bytes, and
-    (doubles) t0, x0, then per period t, x_meas, the latency injected, the cell-voltage limit
-    set, the reference requests (times and the rows served) and what it answered (u,
-    latency_s, mode)."""
+    (doubles) t0, x0, then per period t, x_meas, the latency injected, whether a failure was,
+    the cell-voltage limit set, the reference requests (times and the rows served) and what it
+    answered (u, latency_s, mode)."""
 
     def __init__(self, config: bytes, t0: float, x0: np.ndarray | None):
         self.config = config
@@ -389,8 +417,8 @@ class Trace:
         self.rows: list[list[float]] = []
         self.calls: list = []
 
-    def period(self, t, x, extra_ms, v_min, u, info) -> None:
-        row = [float(t), *x.tolist(), float(extra_ms), float(v_min is not None),
+    def period(self, t, x, extra_ms, fail, v_min, u, info) -> None:
+        row = [float(t), *x.tolist(), float(extra_ms), float(fail), float(v_min is not None),
                0.0 if v_min is None else float(v_min), float(len(self.calls))]  # fmt: skip
         for times, rows in self.calls:
             row += [float(len(times)), *times.tolist(), *rows.ravel().tolist()]

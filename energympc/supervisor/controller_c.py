@@ -151,7 +151,8 @@ class InfoC(ctypes.Structure):
                 *_d("nmpc_ms", "injected_ms", "step_ms", "latency_s"),
                 *_i("deadline_miss", "fallback_ran", "pid_saturated"),
                 *_d("pid_thrust_n", "pid_tilt_cmd_deg"), *_i("held_last_command", "landing_limit"),
-                *_d("soc_predicted_pct", "v_cell_predicted_v"), *_i("clamp_note"),
+                *_d("soc_predicted_pct", "v_cell_predicted_v"),
+                *_i("clamp_note", "injected_failure"),
                 *_d("z_ref_m"), ("offset_m", _D * 3)]  # fmt: skip
 
 
@@ -174,6 +175,7 @@ def functions(ocp, pieces: int) -> ctypes.CDLL:
         "ems_controller_step": ([vp, d, vp, vp, vp], i),
         "ems_controller_inject_latency": ([vp, d], None),
         "ems_controller_set_v_min_cell_v": ([vp, d], None),
+        "ems_controller_inject_failure": ([vp], None),
         "ems_controller_nmpc": ([vp], vp),
         "ems_controller_deadline_misses": ([vp], i),
         "ems_plan": ([vp], vp),

@@ -80,9 +80,9 @@ class Supervisor:
     exceptions (with traceback). The numeric work of a period runs in two compiled calls
     (:mod:`.kernels`); ``compiled=False`` calls the same CasADi functions instead (slower).
 
-    What flies: when the primary is the embedded RTI NMPC (latency spikes and the battery
-    estimate's voltage margin around it allowed) and the fallback the cascaded PID, on the
-    "model" clock, each run is flown by the C entry point ``ems_controller_step``
+    What flies: when the primary is the embedded RTI NMPC (latency spikes, failing solves and
+    the battery estimate's voltage margin around it allowed) and the fallback the cascaded
+    PID, on the "model" clock, each run is flown by the C entry point ``ems_controller_step``
     (:class:`.compiled.CompiledSupervisor`: the same flight, bit for bit); any other primary,
     clock or fault wrapper, or ``c_entry=False``, flies this Python composition of the same C
     parts (``c_entry=True``: the C entry point or an error).
