@@ -133,3 +133,21 @@ def test_the_supervisor_keeps_its_composition_for_what_the_c_does_not_fly(nmpc):
         build_compiled(P, C, BelowGround(nmpc))  # (not a controller the C flies)
     with pytest.raises(ValueError, match="clock"):
         build_compiled(P, C, nmpc, config=SupervisorConfig(clock="wall"))
+
+
+class _Broken(BelowGround):
+    """A reference with a bug from t = 0.5 s on."""
+
+    def states(self, t):
+        if np.max(t) > 0.5:
+            raise ZeroDivisionError("a bug in the reference")
+        return super().states(t)
+
+
+def test_a_reference_that_raises_stops_the_c_flown_run_as_the_python_one(nmpc):
+    man = get_manoeuvre("hover")
+    for c_entry in (False, True):
+        sup = build_supervised(P, C, nmpc, c_entry=c_entry)
+        with pytest.raises(ZeroDivisionError, match="a bug in the reference"):
+            simulate(sup, _Broken(man.reference(), 10.0), 1.0, P, x0=man.x0(P))
+        assert sup.flies_c == c_entry

@@ -182,6 +182,7 @@ class CompiledSupervisor:
         if self._margin is not None:  # the run starts at the base limit (VoltageMargin.reset)
             _set(cc, {"nmpc_v_min_cell_v": self._margin.v_min_base})
         self._reference: Reference | None = None
+        self._error: BaseException | None = None  # raised by the reference in the C's call
         self.trace: Trace | None = None  # record_trace(): the runs' inputs for a replay
         self._ref_fn = controller_c.REFERENCE_FN(self._sample)  # kept: the C holds its address
         cc.reference = self._ref_fn
@@ -204,9 +205,14 @@ class CompiledSupervisor:
     # ----------------------------------------------------------------------------------------
     def _sample(self, _user, n: int, times, rows) -> None:
         """The reference hook: ``n`` rows of the reference at ``times`` into ``rows``."""
-        t = np.ctypeslib.as_array(times, (n,)).copy()
         out = np.ctypeslib.as_array(rows, (n, 13))
-        out[...] = self._reference.states(t)[:, :13]
+        try:
+            t = np.ctypeslib.as_array(times, (n,)).copy()
+            out[...] = self._reference.states(t)[:, :13]
+        except BaseException as e:  # noqa: BLE001 (re-raised by step: a bug stops the run)
+            out[...] = np.nan
+            self._error = self._error or e
+            return
         if self.trace is not None:
             self.trace.calls.append((t, out.copy()))
 
@@ -266,6 +272,9 @@ class CompiledSupervisor:
         w0 = time.perf_counter()
         self._mode = fn(self._ptr, float(t), px, pu, pi)
         wall_ms = (time.perf_counter() - w0) * 1e3
+        if self._error is not None:  # the reference raised inside the C call: as in Python
+            error, self._error = self._error, None
+            raise error
         if self.trace is not None:
             self.trace.period(t, self._x, extra, fail, v_min, self._u, self._info)
         faults = self._faults()
