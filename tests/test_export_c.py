@@ -4,7 +4,8 @@ controller's closed loop (the same C through the binding, the plant stepped by t
 to 1e-9; cross-compiled for aarch64 and run under qemu-user, the same CSV to 1e-9. The
 supervised controller's entry point, built from the exported files for x86-64 and for aarch64
 (under qemu-user), replays flights of relocate_2m, yaw_90 and relocate_2m_wind with injected
-latency, failed solves and NaN estimates: the commands, release times and modes to 1e-9."""
+latency, failed solves and NaN estimates: the commands, release times and modes to 1e-9; and
+with the export's own config (ems_controller_defaults) a flight of the export's tuning."""
 
 import shutil
 import subprocess
@@ -49,7 +50,7 @@ def _assert_supervisor_archive(d):
     members = set(ar.stdout.split())
     for o in ("ems_supervisor.o", "ems_pid.o", "ems_shaping.o", "ems_delay.o", "ems_battery.o",
               "ems_battery_model.o", "ems_kernel_pre.o", "ems_kernel_post.o",
-              "ems_controller.o"):  # fmt: skip
+              "ems_controller.o", "energympc_controller_defaults.o"):  # fmt: skip
         assert o in members, o
 
 
@@ -143,6 +144,7 @@ def traces(tmp_path_factory):
     bit for bit: tests/test_controller_c.py), 30 ms latency spikes every 10th solve, a failed
     solve every 13th and a NaN estimate every 7th period injected, recorded for the replay
     (replay_controller.c)."""
+    from energympc.control.nmpc import NMPCConfig, NMPCController
     from energympc.simulation import simulate
     from energympc.simulation.faults import FailingSolver, LatencySpikes, NonFiniteMeasurement
     from energympc.simulation.manoeuvres import get_manoeuvre
@@ -152,9 +154,12 @@ def traces(tmp_path_factory):
 
     params, constraints = load_params(), load_constraints()
     nmpc, d, out = build_nmpc(params, constraints), tmp_path_factory.mktemp("traces"), []
-    for name in REPLAYED:
-        man = get_manoeuvre(name)
-        faulty = FailingSolver(LatencySpikes(nmpc, extra_ms=30.0, every=10), every=13)
+    # the last flight: the NMPC of the export's tuning, so that the export's own config
+    # (ems_controller_defaults) replays it
+    exported = NMPCController(NMPCConfig.from_constraints(), params=params)
+    for name, primary in (*((n, nmpc) for n in REPLAYED), ("defaults", exported)):
+        man = get_manoeuvre("relocate_2m" if name == "defaults" else name)
+        faulty = FailingSolver(LatencySpikes(primary, extra_ms=30.0, every=10), every=13)
         sup = build_compiled(params, constraints, faulty)
         sup.record_trace()
         res = simulate(
@@ -201,9 +206,11 @@ def _build_replay(d, cc, *extra):
 def test_exported_controller_replays_the_flights(project, x86_csv, traces):
     _build_replay(project, "gcc")
     _replay(["./replay"], project, traces)
+    _replay(["./replay"], project, [("defaults", traces[-1][1])])  # the export's config
 
 
 def test_exported_controller_replays_the_flights_on_aarch64_under_qemu(arm_project, traces):
     d, cc, qemu = arm_project
     _build_replay(d, cc, "-static")
-    _replay([qemu, "./replay"], d, traces)
+    _replay([qemu, "./replay"], d, traces[:-1])
+    _replay([qemu, "./replay"], d, [("defaults", traces[-1][1])])

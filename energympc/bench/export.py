@@ -10,6 +10,7 @@ one entry point per control period, ``ems_controller_step``: ``libenergympc_supe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import fields
 from pathlib import Path
 
@@ -17,7 +18,9 @@ from ..battery import BatteryParams
 from ..control.pid import PIDGains
 from ..solvers import battery_c, delay_c, ekf_c, pid_c, shaping_c, supervisor_c
 from ..solvers.library import STRICT_FLAGS, _static, project_files
+from ..supervisor.compiled import config_struct
 from ..supervisor.config import SupervisorConfig
+from ..supervisor.controller_c import defaults_files as controller_defaults
 from ..supervisor.kernels_c import kernel_files, per_piece
 from ..vehicle import model as M
 from .case import benchmark_case
@@ -96,7 +99,8 @@ STRICT = {strict}
 OBJ = ems_model.o riccati.o qp.o rti.o ems_platform.o closed_loop.o energympc_defaults.o
 EKF_OBJ = ems_ekf_model.o ems_ekf.o ems_ekf_defaults.o
 SUP_OBJ = ems_supervisor.o ems_pid_model.o ems_pid.o ems_shaping.o ems_delay_model.o ems_delay.o \
-    ems_battery_model.o ems_battery.o ems_kernel_pre.o ems_kernel_post.o ems_controller.o
+    ems_battery_model.o ems_battery.o ems_kernel_pre.o ems_kernel_post.o ems_controller.o \
+    energympc_controller_defaults.o
 
 all: example_closed_loop example_ekf libenergympc_supervisor.a
 
@@ -130,7 +134,7 @@ def export_project(directory, cfg=None, params=None, constraints=None) -> list[P
     recovery from -30 deg pitch, 200 Hz plant, 50 Hz control, the parameters' input delay)."""
     from ..io.atomic import staged_folder, write_text
     from ..ocp import MultipleShootingOCP, NMPCConfig
-    from ..vehicle.parameters import load_params
+    from ..vehicle.parameters import load_constraints, load_params
 
     params = params or load_params()
     cfg = cfg or NMPCConfig.from_constraints(constraints)
@@ -155,9 +159,13 @@ def export_project(directory, cfg=None, params=None, constraints=None) -> list[P
     sup = SupervisorConfig()
     delay_s = float(params.input_delay_s) if sup.delay_s is None else sup.delay_s
     files.update(kernel_files(per_piece(delay_s, sup.delay_max_step_s), ocp.N + 1))
-    # the supervised controller's period: one entry point (energympc_controller.h)
+    # the supervised controller's period: one entry point (energympc_controller.h), and its
+    # config for this tuning, model and the supervisor's defaults
     for name in ("energympc_controller.h", "ems_controller.c"):
         files[name] = _static(name)
+    sup = dataclasses.replace(sup, delay_s=delay_s, control_period_s=1.0 / case[4])
+    c = constraints if constraints is not None else load_constraints()
+    files.update(controller_defaults(config_struct(params, c, sup, cfg, ocp)))
     files["Makefile"] = MAKEFILE.format(strict=STRICT_FLAGS)
     with staged_folder(directory) as tmp:  # all the project or none of it
         for name, text in files.items():

@@ -6,7 +6,8 @@
  * under qemu-user), is shown to command what the flight commanded (tests/test_export_c.py).
  * Not part of the export: it is built beside the exported project's files.
  *
- * argv: config.bin (the ems_controller_config's bytes; its two pointers are set here)
+ * argv: config.bin (the ems_controller_config's bytes; its two pointers are set here), or
+ *       "defaults" (the export's ems_controller_defaults)
  *       trace.bin  (doubles: t0, has_x0, x0 (EMS_CTRL_NX), periods, then each period: t,
  *                  x_meas (EMS_CTRL_NX), inject_ms, failed, has_v_min, v_min, calls, each: n,
  *                  times (n), rows (n EMS_SHAPE_NREF); then u (EMS_CTRL_NU), latency_s, mode)
@@ -18,6 +19,7 @@
 #include <string.h>
 
 #include "energympc_controller.h"
+#include "energympc_controller_defaults.h"
 
 #define MAX_CALLS 8
 
@@ -69,13 +71,19 @@ int main(int argc, char **argv) {
   replay r;
   int modes = 0, k, i;
   if (argc != 3) return 2;
-  cfg_buf = read_all(argv[1], &cfg_bytes);
   tr = read_all(argv[2], &trace_bytes);
-  if (!cfg_buf || !tr || cfg_bytes != (long)sizeof(cfg)) {
-    fprintf(stderr, "replay: config of %ld bytes, expected %ld\n", cfg_bytes, (long)sizeof(cfg));
-    return 2;
+  if (strcmp(argv[1], "defaults") == 0) { /* the export's own config */
+    cfg = ems_controller_defaults;
+    cfg_buf = 0;
+  } else {
+    cfg_buf = read_all(argv[1], &cfg_bytes);
+    if (!cfg_buf || cfg_bytes != (long)sizeof(cfg)) {
+      fprintf(stderr, "replay: config of %ld bytes, expected %ld\n", cfg_bytes, (long)sizeof(cfg));
+      return 2;
+    }
+    memcpy(&cfg, cfg_buf, sizeof(cfg));
   }
-  memcpy(&cfg, cfg_buf, sizeof(cfg));
+  if (!tr) return 2;
   memset(&r, 0, sizeof(r));
   cfg.reference = reference;
   cfg.user = &r;

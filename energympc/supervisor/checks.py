@@ -329,6 +329,16 @@ def _landing_voltage() -> ca.Function:
     return compile_functions([f], f.name())[f.name()]
 
 
+def hover_draw(params: Params, u_trim: np.ndarray, pv: np.ndarray) -> tuple[float, float]:
+    """(the pack current [A] of hovering at the trim ``u_trim`` with a full, rested pack, the
+    hover effective throttle: one at every pack state, as thrust depends on it alone)."""
+    x_h = np.zeros(NX)
+    x_h[9], x_h[ISOC] = 1.0, 100.0
+    i_hover = float(get_model().current(x_h, u_trim, pv))
+    mg = params.data["mass_kg"] * params.data["gravity_mps2"]
+    return i_hover, _effective_throttle_for_thrust(mg, pv)
+
+
 class BatteryCheck:
     """Predictions behind the hold-and-land triggers, for the parameters ``params``, the hover
     trim ``u_trim`` and parameter vector ``pv`` of the model; ``throttle_min``: the lowest
@@ -346,13 +356,8 @@ class BatteryCheck:
                  throttle_min: float = -math.inf):  # fmt: skip
         self.cfg, self.u_trim, self.pv = cfg, u_trim, pv
         self.throttle_min = float(throttle_min)
-        x_h = np.zeros(NX)
-        x_h[9], x_h[ISOC] = 1.0, 100.0
-        self.i_hover_a = i_hover = float(get_model().current(x_h, u_trim, pv))
-        # hover is one effective throttle at every pack state (thrust depends on it alone)
-        self.d_eff_hover = _effective_throttle_for_thrust(
-            params.data["mass_kg"] * params.data["gravity_mps2"], pv
-        )
+        self.i_hover_a, self.d_eff_hover = hover_draw(params, u_trim, pv)
+        i_hover = self.i_hover_a
         self.cells = int(params.battery["cells"])
         lib = battery_c.functions()
         self._mem, self._ptr = battery_c.new()

@@ -27,14 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.pid import CascadedPID
+from ..control.pid import CascadedPID, PIDGains
 from ..control.reference import Reference
 from ..solvers import battery_c, supervisor_c
 from ..solvers.library import STATUS
-from ..vehicle.model import IDF, NU, NX, param_vector
+from ..vehicle.model import IDF, NU, NX, hover_trim, param_vector
 from ..vehicle.parameters import Constraints, Params, load_constraints
 from . import controller_c, kernels_c
-from .checks import BatteryCheck
+from .checks import BatteryCheck, hover_draw
 from .config import FALLBACK, LANDED, NMPC, V_MARGIN_CELL_V, Event, SupervisorConfig
 from .shaping import landing_time_s
 
@@ -103,33 +103,37 @@ def _supervisor_values(cfg: SupervisorConfig, delay_s: float) -> dict:
     return out
 
 
-def _battery_values(params: Params, cfg: SupervisorConfig, battery: BatteryCheck) -> dict:
+def _battery_values(params: Params, cfg: SupervisorConfig, u_trim: np.ndarray,
+                   pv: np.ndarray) -> dict:  # fmt: skip
     """The battery check's numbers (BatteryCheck's ems_battery_init arguments)."""
     v_min, reserve = cfg.v_min_cell_v, cfg.battery_reserve_pct
+    i_hover_a, d_eff_hover = hover_draw(params, u_trim, pv)
     return dict(
-        cells=battery.cells,
+        cells=int(params.battery["cells"]),
         capacity_ah=float(params.battery["capacity_ah"]),
-        i_hover_a=battery.i_hover_a,
+        i_hover_a=i_hover_a,
         v_cutoff_cell_v=float(params.battery["v_min_cell_v"]),
         v_margin_cell_v=V_MARGIN_CELL_V,
         has_v_min=v_min is not None,
         has_reserve=reserve is not None,
         v_min_cell_v=float(v_min or 0.0),
         reserve_pct=float(reserve or 0.0),
-        d_eff_hover=float(battery.d_eff_hover),
+        d_eff_hover=float(d_eff_hover),
     )
 
 
-def _nmpc_values(nmpc) -> dict:
-    """The NMPC's settings (``RTISolver.configure``'s, in its order) and its time grids."""
-    ncfg, ocp = nmpc.cfg, nmpc.ocp
+def _nmpc_values(ncfg, ocp, pv: np.ndarray, cold_iterations: int, tol: float) -> dict:
+    """The NMPC's settings (``RTISolver.configure``'s, in its order) and its time grids;
+    ``cold_iterations``, ``tol``: its cold-start SQP's (NMPCController's rti_init_iterations,
+    tol)."""
     L = ocp.layout
     return dict(
-        nmpc_params=L.pack(ncfg, nmpc.pv, np.zeros((L.n_ref, 13)), ncfg.h),
-        nmpc_lo=ncfg.u_lower, nmpc_hi=ncfg.u_upper, nmpc_u_init=nmpc._hover_u(),
+        nmpc_params=L.pack(ncfg, pv, np.zeros((L.n_ref, 13)), ncfg.h),
+        nmpc_lo=ncfg.u_lower, nmpc_hi=ncfg.u_upper,
+        nmpc_u_init=np.clip(hover_trim(pv), ncfg.u_lower, ncfg.u_upper),  # (its _hover_u)
         nmpc_z_max_m=ncfg.z_max_m, nmpc_energy_eps=ncfg.energy_eps,
-        nmpc_soc_reserve_pct=ncfg.soc_reserve_pct, cold_iterations=nmpc.rti_init_iterations,
-        sqp_tol=nmpc.tol, qp_max_iter=100, qp_tol=1e-9, qp_reg=max(ncfg.hess_reg, 1e-12),
+        nmpc_soc_reserve_pct=ncfg.soc_reserve_pct, cold_iterations=cold_iterations,
+        sqp_tol=tol, qp_max_iter=100, qp_tol=1e-9, qp_reg=max(ncfg.hess_reg, 1e-12),
         nmpc_v_min_cell_v=ncfg.v_min_cell_v, nmpc_i_max_a=ncfg.i_max_a,
         battery_l1=ncfg.battery_l1, battery_l2=ncfg.battery_l2,
         max_plan_age_s=ncfg.plan_age_limit_s, realtime_cold=int(ncfg.cold_start == "realtime"),
@@ -138,15 +142,32 @@ def _nmpc_values(nmpc) -> dict:
     )  # fmt: skip
 
 
-def _pid_values(pid: CascadedPID) -> dict:
+def _pid_values(gains: PIDGains, delay_s: float, predict_delay: bool, period_s: float,
+                max_step_s: float) -> dict:  # fmt: skip
     """The PID's ems_pid_init arguments and its own delay line's sub-step."""
-    return dict(
-        pid_gains=pid.gains.vector(),
-        pid_delay_s=pid.delay_s,
-        pid_period_s=pid.period_s,
-        pid_max_step_s=pid._delay.max_step_s,
-        pid_predict_delay=pid.predict_delay,
-    )
+    return dict(pid_gains=gains.vector(), pid_delay_s=delay_s, pid_period_s=period_s,
+                pid_max_step_s=max_step_s, pid_predict_delay=predict_delay)  # fmt: skip
+
+
+def config_struct(params: Params, constraints: Constraints, cfg: SupervisorConfig, ncfg, ocp, *,
+                  cold_iterations: int = 50, tol: float = 1e-6, gains: PIDGains | None = None,
+                  pid_max_step_s: float = 0.01, nmpc_pv: np.ndarray | None = None):  # fmt: skip
+    """The ``ems_controller_config`` (:func:`.controller_c.config_type`) of the supervised
+    NMPC of tuning ``ncfg`` (OCP ``ocp``) under ``cfg`` with the cascaded PID of ``gains``
+    (CascadedPID's defaults: the supervisor's delay, predicted when > 0); ``nmpc_pv``: the
+    NMPC's model parameter vector (default the supervisor's, of ``params``); the reference
+    hook not set. Computed, not compiled: what CompiledSupervisor flies and export-c ships."""
+    lo, hi = np.asarray(constraints.u_lower, float), np.asarray(constraints.u_upper, float)
+    pv = param_vector(params)
+    u_trim = np.clip(hover_trim(pv), lo, hi)
+    delay_s = params.input_delay_s if cfg.delay_s is None else float(cfg.delay_s)
+    cc = controller_c.config_type(ocp.layout.size, len(ocp.ref_times(1.0)), ocp.N + 1)()
+    _set(cc, _supervisor_values(cfg, delay_s) | _battery_values(params, cfg, u_trim, pv)
+         | _nmpc_values(ncfg, ocp, pv if nmpc_pv is None else nmpc_pv, cold_iterations, tol)
+         | _pid_values(gains or PIDGains(), delay_s, delay_s > 0, cfg.control_period_s,
+                       pid_max_step_s))  # fmt: skip
+    _set(cc, dict(p=pv, lo=lo, hi=hi, u_trim=u_trim, z_max_m=constraints.z_max_m))
+    return cc
 
 
 class CompiledSupervisor:
@@ -174,11 +195,15 @@ class CompiledSupervisor:
         ocp = self.nmpc.ocp
         pieces = kernels_c.per_piece(delay_s, cfg.delay_max_step_s)
         self.lib = lib = controller_c.functions(ocp, pieces)
-        self._c = cc = controller_c.config_type(ocp.layout.size, len(ocp.ref_times(1.0)),
-                                                ocp.N + 1)()  # fmt: skip
-        _set(cc, _supervisor_values(cfg, delay_s) | _battery_values(params, cfg, self.battery)
-             | _nmpc_values(self.nmpc) | _pid_values(fallback))  # fmt: skip
-        _set(cc, dict(p=self.pv, lo=self.lo, hi=self.hi, u_trim=self.u_trim, z_max_m=c.z_max_m))
+        nmpc = self.nmpc
+        self._c = cc = config_struct(params, c, cfg, nmpc.cfg, nmpc.ocp,
+                                     cold_iterations=nmpc.rti_init_iterations, tol=nmpc.tol,
+                                     gains=fallback.gains,
+                                     pid_max_step_s=fallback._delay.max_step_s,
+                                     nmpc_pv=nmpc.pv)  # fmt: skip
+        # the PID's own delay, prediction and rate (CascadedPID's)
+        _set(cc, _pid_values(fallback.gains, fallback.delay_s, fallback.predict_delay,
+                             fallback.period_s, fallback._delay.max_step_s))  # fmt: skip
         if self._margin is not None:  # the run starts at the base limit (VoltageMargin.reset)
             _set(cc, {"nmpc_v_min_cell_v": self._margin.v_min_base})
         self._reference: Reference | None = None
