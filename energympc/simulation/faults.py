@@ -20,14 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..control.reference import Reference
-
-
-def _scheduled(k: int, t: float, every, t_start_s, t_end_s) -> bool:
-    """Fault schedule: every ``every``-th call (k counts from 0) and/or t in [t_start, t_end)."""
-    hit = every is not None and k % every == every - 1
-    if t_start_s is not None:
-        hit = hit or (t_start_s <= t < (np.inf if t_end_s is None else t_end_s))
-    return hit
+from ..supervisor.config import fault_scheduled as _scheduled
+from ..supervisor.config import spike_due
 
 
 class _ControllerFault:
@@ -61,7 +55,7 @@ class LatencySpikes(_ControllerFault):
     def step(self, t, x, reference):
         u, info = self.inner.step(t, x, reference)
         info = dict(info or {})
-        hit = self.k >= self.offset and (self.k - self.offset) % self.every == 0
+        hit = spike_due(self.k, self.every, self.offset)
         self.k += 1
         if hit:
             info["injected_latency_ms"] = info.get("injected_latency_ms", 0.0) + self.extra_ms

@@ -70,6 +70,14 @@ class PrimaryCheckC(ctypes.Structure):
 #: (the solver's carries the step's status: "solver:<status>")
 FAULTS = ((1, "deadline_miss"), (2, "solver"), (4, "nonfinite_command"),
           (8, "bound_violation"), (16, "nonfinite_plan"), (32, "plan_out_of_envelope"))  # fmt: skip
+
+
+def fault_names(bits: int, status: str) -> list[str]:
+    """The supervisor's names of the EMS_FAULT_* ``bits`` (the solver's with the step's
+    ``status``), in :data:`FAULTS` order."""
+    return [f"solver:{status}" if name == "solver" else name for bit, name in FAULTS if bits & bit]
+
+
 #: EMS_PLAN_*: no plan, a non-finite one, a finite one without nodes, a finite one
 PLAN_NONE, PLAN_NONFINITE, PLAN_EMPTY, PLAN_FINITE = range(4)
 

@@ -186,10 +186,7 @@ class PrimaryCheck:
             u_ptr = self._u_ptr
         plan, z_tilt = self._plan(info, numbers)
         bits = self._check(self._ptr, elapsed_ms, solver_ok, u_ptr, plan, *z_tilt)
-        if not bits:
-            return []
-        return [f"solver:{status}" if name == "solver" else name
-                for bit, name in supervisor_c.FAULTS if bits & bit]  # fmt: skip
+        return supervisor_c.fault_names(bits, status) if bits else []
 
     @staticmethod
     def _plan(info: dict, numbers) -> tuple[int, tuple[float, float]]:
@@ -247,6 +244,24 @@ class PlanCheck:
 def _positions(t, x) -> tuple[np.ndarray, np.ndarray]:
     """(times (n), positions (n, 3)) of a plan, contiguous, for the C call."""
     return np.ascontiguousarray(t, float), np.ascontiguousarray(np.asarray(x, float)[:, IP])
+
+
+def landing_note(
+    t: float,
+    limit: str,
+    soc_pred: float,
+    v_cell_pred: float | None = None,
+    v_min_cell_v: float | None = None,
+) -> dict:
+    """The reference note of a hold-and-land the battery check started at ``t`` [s]: ``limit``
+    "soc_reserve" or "v_min_cell", the predicted SOC [%] and, for the voltage, the predicted
+    and the trigger cell voltage [V]."""
+    note = {"t_s": t, "event": "battery_reserve_hold_and_land" if limit == "soc_reserve"
+            else "low_voltage_hold_and_land", "limit": limit,
+            "soc_predicted_pct": float(soc_pred)}  # fmt: skip
+    if v_cell_pred is not None:
+        note.update(v_cell_predicted_v=float(v_cell_pred), v_min_cell_v=v_min_cell_v)
+    return note
 
 
 # --------------------------------------------------------------------------------------------

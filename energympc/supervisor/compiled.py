@@ -34,8 +34,17 @@ from ..solvers.library import STATUS
 from ..vehicle.model import IDF, NU, NX, hover_trim, param_vector
 from ..vehicle.parameters import Constraints, Params, load_constraints
 from . import controller_c, kernels_c
-from .checks import BatteryCheck, hover_draw
-from .config import FALLBACK, LANDED, NMPC, V_MARGIN_CELL_V, Event, SupervisorConfig
+from .checks import BatteryCheck, hover_draw, landing_note
+from .config import (
+    FALLBACK,
+    LANDED,
+    NMPC,
+    V_MARGIN_CELL_V,
+    Event,
+    SupervisorConfig,
+    fault_scheduled,
+    spike_due,
+)
 from .shaping import landing_time_s
 
 _MODES = supervisor_c.MODES
@@ -323,15 +332,13 @@ class CompiledSupervisor:
         self._first, k, extra, fail = False, self._k, 0.0, False
         if self._spikes is not None:
             ms, every, offset = self._spikes
-            if not self._pending and k >= offset and (k - offset) % every == 0:
+            if not self._pending and spike_due(k, every, offset):
                 self.lib.ems_controller_inject_latency(self._ptr, ms)
                 self._pending, extra = True, ms
         if self._failing is not None:
             every, t0, t1 = self._failing
             t_hat = t + self._delay_s if self.cfg.delay_compensation else t
-            fail = every is not None and k % every == every - 1
-            if t0 is not None:
-                fail = fail or t0 <= t_hat < (math.inf if t1 is None else t1)
+            fail = fault_scheduled(k, t_hat, every, t0, t1)
             if fail:
                 self.lib.ems_controller_inject_failure(self._ptr)
         return extra, fail
@@ -360,11 +367,7 @@ class CompiledSupervisor:
             out.append("nonfinite_state")
         if ci.estimate_faults & 2:
             out.append("state_jump")
-        status = self._nmpc_status()
-        for bit, name in supervisor_c.FAULTS:
-            if ci.primary_faults & bit:
-                out.append(f"solver:{status}" if name == "solver" else name)
-        return out
+        return out + supervisor_c.fault_names(ci.primary_faults, self._nmpc_status())
 
     def _nmpc_status(self) -> str:
         ci = self._info
@@ -388,13 +391,11 @@ class CompiledSupervisor:
             self._notes.append({"t_s": t, "event": "reference_below_ground_clamped",
                                 "z_ref_m": ci.z_ref_m})  # fmt: skip
         if ci.landing_limit:
-            soc = ci.landing_limit == battery_c.SOC_RESERVE
-            note = {"t_s": t, "event": "battery_reserve_hold_and_land" if soc else
-                    "low_voltage_hold_and_land", "limit": "soc_reserve" if soc else "v_min_cell",
-                    "soc_predicted_pct": float(ci.soc_predicted_pct)}  # fmt: skip
-            if not soc:
-                note.update(v_cell_predicted_v=float(ci.v_cell_predicted_v),
-                            v_min_cell_v=self.v_min_cell_v)  # fmt: skip
+            if ci.landing_limit == battery_c.SOC_RESERVE:
+                note = landing_note(t, "soc_reserve", ci.soc_predicted_pct)
+            else:
+                note = landing_note(t, "v_min_cell", ci.soc_predicted_pct, ci.v_cell_predicted_v,
+                                    self.v_min_cell_v)  # fmt: skip
             self._notes.append(note)
 
     def _info_dict(self, t: float, faults: list[str], wall_ms: float) -> dict:

@@ -118,6 +118,21 @@ class SupervisorConfig:
                 + self.compute_per_qp_iteration_ms * _count(info.get("qp_iterations")))  # fmt: skip
 
 
+def fault_scheduled(k: int, t: float, every, t_start_s, t_end_s) -> bool:
+    """The injected faults' schedule (energympc.simulation.faults, and the C entry point's
+    injection, supervisor.compiled): every ``every``-th call (k counts from 0) and/or t in
+    [t_start_s, t_end_s)."""
+    hit = every is not None and k % every == every - 1
+    if t_start_s is not None:
+        hit = hit or (t_start_s <= t < (math.inf if t_end_s is None else t_end_s))
+    return hit
+
+
+def spike_due(k: int, every: int, offset: int) -> bool:
+    """LatencySpikes' schedule: call k (from 0) is late when every-th from ``offset`` on."""
+    return k >= offset and (k - offset) % every == 0
+
+
 def _count(v) -> float:
     """An iteration count of a step's info; 1 when absent or not a finite number >= 0."""
     try:

@@ -22,7 +22,7 @@ from ..solvers import battery_c
 from ..vehicle.model import IDF, NX, hover_trim
 from ..vehicle.model import param_vector as _param_vector
 from ..vehicle.parameters import Constraints, Params, load_constraints
-from .checks import BatteryCheck, EstimateCheck, PlanCheck, PrimaryCheck
+from .checks import BatteryCheck, EstimateCheck, PlanCheck, PrimaryCheck, landing_note
 from .compiled import CompiledSupervisor, unwrap
 from .config import (
     CLOCK_CHOICES,
@@ -345,11 +345,7 @@ class Supervisor:
         if callable(update) and reserve is not None and math.isfinite(reserve):
             update(soc_reserve_pct=-math.inf)
             self._restore["soc_reserve_pct"] = reserve
-        note = {"t_s": t, "event": "battery_reserve_hold_and_land" if limit == "soc_reserve"
-                else "low_voltage_hold_and_land", "limit": limit,
-                "soc_predicted_pct": float(soc_pred)}  # fmt: skip
-        if v_cell_pred is not None:
-            note.update(v_cell_predicted_v=float(v_cell_pred), v_min_cell_v=self.v_min_cell_v)
+        note = landing_note(t, limit, soc_pred, v_cell_pred, self.v_min_cell_v)
         return self.shaper.start_landing(t, x, note)
 
     def _hand_over(self, t: float, x: np.ndarray, ref: Reference, u_last: np.ndarray) -> None:
